@@ -1,0 +1,29 @@
+"""icpnp: targetless lidar-camera extrinsic calibration from object masks (ICPnP).
+
+Public API::
+
+    import icpnp
+    dataset = icpnp.load_dataset("DATA")
+    result = icpnp.calibrate(dataset)            # T_init=None: nominal mounting
+    result.T_cam_lidar                           # (4, 4): p_cam = T_cam_lidar @ p_lidar
+
+Conventions: ``T_<to>_<from>`` maps points of frame ``<from>`` into ``<to>``; the lidar frame is
+x forward, y left, z up; the camera optical frame is x right, y down, z forward; quaternions are
+``quat_xyzw``.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from icpnp.camera import Camera
+from icpnp.errors import CalibrationError, ConfigError, DatasetError, IcpnpError
+
+__all__ = [
+    "CalibrationError",
+    "Camera",
+    "ConfigError",
+    "DatasetError",
+    "IcpnpError",
+    "__version__",
+]

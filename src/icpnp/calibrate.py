@@ -1,0 +1,284 @@
+"""The ICPnP loop: initial guess, iterations, convergence -> :class:`CalibrationResult` (no I/O).
+
+Methods:
+
+- ``default``: icpnp's two-sided silhouette alignment (see :mod:`icpnp.objective`), started from
+  object-bearing hypotheses, a coarse robust stage from each, and a fine stage from the best.
+- ``closest`` / ``closest-affine``: the paper's Algorithm 1 with its Closest operators
+  (see :mod:`icpnp.paper`), started from the given initial guess as in the paper.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.camera import Camera
+from icpnp.config import CalibrationConfig, SolverConfig
+from icpnp.dataset.types import Dataset
+from icpnp.errors import CalibrationError, ConfigError
+from icpnp.geometry import invert_T, is_rigid, make_T, rotation_angle_deg
+from icpnp.initialization import (
+    DEFAULT_MOUNTING,
+    bearing_hypotheses,
+    mounting_names,
+    mounting_rotation,
+)
+from icpnp.objective import LMResult, SilhouetteObjective, levenberg_marquardt
+from icpnp.observations import Observation, make_observation
+from icpnp.paper import closest_cost, solve_closest
+from icpnp.quality import geometry_warnings, observation_report, uncertainty
+from icpnp.result import CalibrationResult
+from icpnp.silhouette import ScanGeometry
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+METHODS = ("default", "closest", "closest-affine")
+STARTS = ("auto", "given")
+
+
+def calibrate(
+    dataset: Dataset,
+    T_init: FloatArray | None = None,
+    method: str = "default",
+    *,
+    start: str | None = None,
+    mounting: str | None = None,
+    config: CalibrationConfig | None = None,
+) -> CalibrationResult:
+    """Calibrate T_cam_lidar from a dataset (object masks + lidar scans or object clouds).
+
+    Args:
+        dataset: from :func:`icpnp.load_dataset` (or any reader).
+        T_init: (4, 4) initial guess of T_cam_lidar; None = the mounting (default ``+x-z``:
+            camera looking along lidar +x, no offset).
+        method: ``default``, ``closest`` or ``closest-affine``.
+        start: ``auto`` (object-bearing hypotheses, the default for ``default``) or ``given``
+            (start exactly from T_init, the paper's way and the default of its methods).
+        mounting: mounting code (e.g. ``+x-z``, ``left``) used when T_init is None, or ``all``
+            to try the 24 axis-aligned mountings.
+        config: thresholds and iteration limits.
+    Raises:
+        CalibrationError: the data cannot give a calibration (named frame and reason).
+    """
+    cfg = config or CalibrationConfig()
+    t0 = time.perf_counter()
+    observations = dataset_observations(dataset, T_init, mounting, cfg)
+    t_obs = time.perf_counter() - t0
+    result = solve(
+        observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
+    )
+    result.timings_s = {"observations": t_obs, **result.timings_s}
+    return result
+
+
+def dataset_observations(
+    dataset: Dataset, T_init: FloatArray | None, mounting: str | None, cfg: CalibrationConfig
+) -> list[Observation]:
+    """One observation per (frame, object mask), with the object's lidar points.
+
+    Uses ``frame.object_clouds`` when the dataset supplies them, and the object extraction of
+    :mod:`icpnp.objects` otherwise.
+    """
+    obs: list[Observation] = []
+    need_extraction = [f for f in dataset.frames if set(f.masks) - set(f.object_clouds)]
+    extracted: dict[tuple[str, str], object] = {}
+    if need_extraction:
+        from icpnp.objects import extract_objects
+
+        extracted = extract_objects(dataset, T_init, mounting, cfg)  # type: ignore[assignment]
+    for f in dataset.frames:
+        geometry = ScanGeometry.from_cloud(f.cloud)
+        for name, mask in f.masks.items():
+            cloud = f.object_clouds.get(name) or extracted.get((f.stem, name))
+            if cloud is None:
+                log.warning(
+                    "frame %s, object %s: no object points found; observation dropped", f.stem, name
+                )
+                continue
+            obs.append(
+                make_observation(
+                    f.stem,
+                    name,
+                    cloud.points,
+                    mask,
+                    dataset.camera,
+                    geometry,  # type: ignore[attr-defined]
+                    ring=cloud.field("ring"),  # type: ignore[attr-defined]
+                    bottom_edges=cfg.solver.bottom_edges,
+                    min_points=cfg.quality.min_points,
+                )
+            )
+    if not obs:
+        raise CalibrationError("no observation has object points: nothing to calibrate")
+    return obs
+
+
+def _base_rotations(T_init: FloatArray | None, mounting: str | None) -> list[FloatArray]:
+    if T_init is not None and mounting is not None:
+        raise ConfigError("give either an initial guess or a mounting, not both")
+    if T_init is not None:
+        return [np.asarray(T_init)[:3, :3]]
+    if mounting == "all":
+        return [mounting_rotation(m) for m in mounting_names()]
+    return [mounting_rotation(mounting or DEFAULT_MOUNTING)]
+
+
+def solve(
+    observations: Sequence[Observation],
+    camera: Camera,
+    T_init: FloatArray | None = None,
+    method: str = "default",
+    *,
+    start: str | None = None,
+    mounting: str | None = None,
+    config: CalibrationConfig | None = None,
+) -> CalibrationResult:
+    """Calibrate from observations (see :func:`calibrate` for the arguments)."""
+    cfg = config or CalibrationConfig()
+    obs = list(observations)
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    start = start or ("auto" if method == "default" else "given")
+    if start not in STARTS:
+        raise ConfigError(f"unknown start {start!r}; choose auto or given")
+    if T_init is not None and not is_rigid(T_init, 1e-6):
+        raise ConfigError("T_init is not a rigid 4x4 transform")
+    if not obs:
+        raise CalibrationError("no observations")
+    if sum(len(o.points_lidar) for o in obs) < 6:
+        raise CalibrationError("fewer than 6 object points over all observations")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    base = _base_rotations(T_init, mounting)
+    T0 = np.asarray(T_init, dtype=float) if T_init is not None else make_T(base[0], np.zeros(3))
+    if start == "auto":
+        centers = [np.zeros(3)] + ([invert_T(T0)[:3, 3]] if T_init is not None else [])
+        hypotheses = bearing_hypotheses(obs, camera, base, centers, cfg.solver.roll_hypotheses)
+    else:
+        hypotheses = [T0]
+    timings["hypotheses"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if method == "default":
+        T, converged, iterations, history = _solve_default(obs, camera, hypotheses, cfg.solver)
+    else:
+        T_start = min(hypotheses, key=lambda T: closest_cost(obs, camera, T))
+        T, trace = solve_closest(
+            obs, camera, T_start, cfg.solver, affine=method == "closest-affine"
+        )
+        converged, iterations, history = trace.converged, trace.iterations, trace.history
+    timings["solve"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = _assess(obs, camera, T, T0, method, converged, iterations, history, cfg)
+    result.start = {"mode": start, "hypotheses": len(hypotheses)}
+    timings["quality"] = time.perf_counter() - t0
+    result.timings_s = timings
+    return result
+
+
+def _lm(
+    obj: SilhouetteObjective, T: FloatArray, iters: int, cfg: SolverConfig, loss: str
+) -> LMResult:
+    return levenberg_marquardt(
+        obj, T, iters, cfg.huber_k, np.radians(cfg.tol_rotation_deg), cfg.tol_translation_m, loss
+    )
+
+
+def _solve_default(
+    obs: list[Observation], camera: Camera, hypotheses: list[FloatArray], cfg: SolverConfig
+) -> tuple[FloatArray, bool, int, list[dict[str, float]]]:
+    """Coarse stage from every hypothesis, fine stage from the best few, best selection score."""
+    coarse = SilhouetteObjective(obs, camera, cfg, coverage=True)
+    runs = []
+    for T in hypotheses:
+        coarse.set_edge_sigmas(T)
+        runs.append(_lm(coarse, T, cfg.coarse_iterations, cfg, "huber"))
+    runs.sort(key=lambda r: r.cost)
+    picked: list[LMResult] = []
+    for r in runs:
+        if all(
+            rotation_angle_deg(r.T_cam_lidar[:3, :3], p.T_cam_lidar[:3, :3]) > 1.0
+            or np.linalg.norm(r.T_cam_lidar[:3, 3] - p.T_cam_lidar[:3, 3]) > 0.05
+            for p in picked
+        ):
+            picked.append(r)
+        if len(picked) >= cfg.refine_top_k:
+            break
+    fine = SilhouetteObjective(obs, camera, cfg, coverage=False)
+    best: tuple[float, FloatArray, LMResult, LMResult] | None = None
+    for r in picked:
+        fine.set_edge_sigmas(r.T_cam_lidar)
+        f1 = _lm(fine, r.T_cam_lidar, cfg.max_iterations, cfg, "huber")
+        fine.set_edge_sigmas(f1.T_cam_lidar)
+        f2 = _lm(fine, f1.T_cam_lidar, cfg.max_iterations, cfg, cfg.fine_loss)
+        coarse.set_edge_sigmas(f2.T_cam_lidar)
+        score = _lm(coarse, f2.T_cam_lidar, 0, cfg, "huber").cost
+        if best is None or score < best[0]:
+            best = (score, f2.T_cam_lidar, r, f2)
+    assert best is not None
+    _, T, r_coarse, r_fine = best
+    history = [
+        {"stage": 0.0, "iteration": float(k), "cost": c} for k, c in enumerate(r_coarse.history)
+    ]
+    history += [
+        {"stage": 1.0, "iteration": float(k), "cost": c} for k, c in enumerate(r_fine.history)
+    ]
+    return T, r_fine.converged, r_coarse.iterations + r_fine.iterations, history
+
+
+def _assess(
+    obs: list[Observation],
+    camera: Camera,
+    T: FloatArray,
+    T0: FloatArray,
+    method: str,
+    converged: bool,
+    iterations: int,
+    history: list[dict[str, float]],
+    cfg: CalibrationConfig,
+) -> CalibrationResult:
+    reports = [observation_report(o, camera, T) for o in obs]
+    fine = SilhouetteObjective(obs, camera, cfg.solver, coverage=False)
+    unc = uncertainty(obs, camera, T, fine, cfg.solver.huber_k, cfg.solver.fine_loss)
+    warnings = geometry_warnings(unc, cfg.quality)
+    if len(obs) < 2:
+        warnings.insert(0, "only one observation: add a frame with the object elsewhere in view")
+    reasons = []
+    if not converged:
+        reasons.append("the solve did not converge")
+    mean_iou = float(np.mean([r.iou for r in reports]))
+    if mean_iou < cfg.quality.min_iou:
+        reasons.append(f"footprint-vs-mask IoU {mean_iou:.2f} < {cfg.quality.min_iou:.2f}")
+    rms = np.nanmedian([r.edge_rms_px for r in reports])
+    if not np.isfinite(rms) or rms > cfg.quality.max_edge_rms_px:
+        reasons.append(f"edge residual {rms:.1f} px > {cfg.quality.max_edge_rms_px:.1f} px")
+    lost = [r for r in reports if r.in_image_fraction < 0.5]
+    for r in lost:
+        reasons.append(f"{r.frame}/{r.object}: most object points project outside the image")
+    return CalibrationResult(
+        T_cam_lidar=T,
+        method=method,
+        converged=converged,
+        iterations=iterations,
+        history=history,
+        observations=reports,
+        uncertainty=unc,
+        T_init=T0,
+        start={},
+        warnings=warnings,
+        quality_ok=not reasons,
+        quality_reasons=reasons,
+    )
+
+
+def with_solver(config: CalibrationConfig | None, **changes: object) -> CalibrationConfig:
+    """A copy of ``config`` with solver fields changed (convenience for scripts and tests)."""
+    cfg = config or CalibrationConfig()
+    return replace(cfg, solver=replace(cfg.solver, **changes))  # type: ignore[arg-type]

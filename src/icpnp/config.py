@@ -1,0 +1,130 @@
+"""Configuration: one frozen dataclass per section, every threshold named and documented.
+
+Configs load from plain mappings (YAML files) and reject unknown keys, so a typo never silently
+falls back to a default. ``CalibrationConfig.to_dict()`` is what a run writes next to its result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from icpnp.errors import ConfigError
+
+C = TypeVar("C")
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """The ICPnP iterations (all methods) and the default method's silhouette objective."""
+
+    max_iterations: int = 60
+    """Iteration limit of each solve (PnP rounds for the paper's methods, LM steps for default)."""
+    tol_rotation_deg: float = 1e-4
+    """Converged when an iteration rotates the estimate by less than this..."""
+    tol_translation_m: float = 1e-5
+    """...and moves it by less than this."""
+    mask_sigma_px: float = 1.0
+    """Expected mask outline error (segmentation noise), pixels: the scale of every residual."""
+    huber_k: float = 2.0
+    """Scale of the robust losses, in units of each residual's sigma."""
+    fine_loss: str = "cauchy"
+    """Robust loss of the final refinement: cauchy (redescending) or huber. The coarse stage
+    always uses huber (convex far from the answer)."""
+    top_edge_weight: float = 1.0
+    """Relative weight of top-of-column edges (coarse: ring spacing) versus left/right edges."""
+    bottom_edges: bool = False
+    """Use the lowest hit of each column too (off: ground removal cuts objects' bottoms)."""
+    interior_weight: float = 1.0
+    """Weight of the 'object points project inside the mask' hinge term."""
+    miss_weight: float = 1.0
+    """Weight of the 'first ray past each edge projects outside the mask' hinge term."""
+    midpoint_weight: float = 1.0
+    """Weight of the least-squares 'half-way ray lies on the outline' term."""
+    coverage_weight: float = 1.0
+    """Weight of the coarse stage's 'mask outline is covered by the projection' term."""
+    coarse_iterations: int = 25
+    """LM steps of the coarse stage run from every initial hypothesis."""
+    refine_top_k: int = 3
+    """How many of the best coarse hypotheses are refined to convergence."""
+    roll_hypotheses: int = 8
+    """Rotations about the mean object bearing tried as starts (covers one-bearing ambiguity)."""
+    pnp: str = "iterative"
+    """PnP solver of the paper's methods: iterative (LM seeded with the previous pose), sqpnp,
+    or ransac (iterative inside RANSAC, for outliers)."""
+    ransac_reprojection_px: float = 8.0
+    """RANSAC inlier threshold, pixels (pnp = ransac)."""
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """Thresholds of the result's own quality check (exit code 1 when it fails)."""
+
+    min_iou: float = 0.6
+    """Smallest acceptable mean footprint-vs-mask IoU."""
+    max_edge_rms_px: float = 4.0
+    """Largest acceptable RMS of the silhouette edge residuals, pixels."""
+    max_sigma_rotation_deg: float = 1.0
+    """Geometry is 'weak' when a rotation axis's standard deviation exceeds this, degrees."""
+    max_sigma_translation_m: float = 0.05
+    """Geometry is 'weak' when a translation axis's standard deviation exceeds this, metres."""
+    min_points: int = 6
+    """Fewest object points an observation needs to be used."""
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """Every section."""
+
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> CalibrationConfig:
+        return from_dict(cls, values or {})
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
+        return from_dict(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if tp is int and not float(value).is_integer():
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return tp(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected text, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        return value
+    return value
+
+
+def from_dict(cls: type[C], values: dict[str, Any], where: str = "config") -> C:
+    """Instantiate a config dataclass from a mapping, rejecting unknown keys and wrong types."""
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a mapping")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}"
+        )
+    kwargs = {k: _coerce(hints[k], v, f"{where}.{k}") for k, v in values.items()}
+    return cls(**kwargs)

@@ -1,0 +1,66 @@
+"""Dataset readers and writers: on-disk layouts -> :class:`Dataset` (camera + frames).
+
+Readers are registered by name in :data:`READERS`; :func:`load_dataset` picks one by ``format`` or
+by asking each reader whether it recognises the path.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
+from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
+from icpnp.errors import DatasetError
+
+
+@dataclass(frozen=True)
+class Reader:
+    """A dataset format: a name, a detector and a read function."""
+
+    name: str
+    detect: Callable[[Path], bool]
+    read: Callable[[Path], Dataset]
+    description: str
+
+
+READERS: dict[str, Reader] = {
+    "folder": Reader(
+        "folder",
+        looks_like_folder_layout,
+        read_folder,
+        "camera.yaml + lidar/ + masks/ (+ images/, objects/): the icpnp layout",
+    ),
+}
+"""Registered formats, by the name ``--format`` accepts."""
+
+
+def load_dataset(path: str | os.PathLike[str], format: str | None = None) -> Dataset:
+    """Read a dataset.
+
+    Args:
+        path: a dataset folder (or file, for formats that are files).
+        format: one of :data:`READERS`; detected from the path when None.
+    Raises:
+        DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise DatasetError(f"{p}: no such file or folder")
+    if format is not None:
+        if format not in READERS:
+            raise DatasetError(
+                f"unknown dataset format {format!r}; choose one of {', '.join(READERS)}"
+            )
+        return READERS[format].read(p)
+    for reader in READERS.values():
+        if reader.detect(p):
+            return reader.read(p)
+    raise DatasetError(
+        f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and masks/ folders)"
+    )
+
+
+__all__ = ["READERS", "SINGLE_OBJECT", "Dataset", "Frame", "Reader", "load_dataset", "write_folder"]

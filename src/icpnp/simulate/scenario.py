@@ -1,0 +1,427 @@
+"""Simulated calibration scenes with exact ground truth.
+
+A scenario is an observing robot with a spinning lidar and a camera mounted ahead of it, one or
+more target objects that move between frames (or stay while the robot moves), a ground plane,
+trees and a person standing behind the robot. Lidar scans are ray-cast beam by beam; masks are the
+target's pixels in an occlusion-aware camera rendering (never derived from the lidar points), with
+segmentation-like boundary noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.camera import Camera
+from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
+from icpnp.errors import ConfigError
+from icpnp.geometry import R_from_rpy_deg, invert_T, make_T, perturb_T_cam_lidar
+from icpnp.simulate import sensors, shapes
+from icpnp.simulate.raycast import Plane, Scene
+
+FloatArray = NDArray[np.float64]
+
+# Camera body (x forward, y left, z up) -> optical frame (x right, y down, z forward)
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+CAMERA_PRESETS: dict[str, dict[str, object]] = {
+    # Intel RealSense D435-like colour stream at 640x480
+    "realsense": {"width": 640, "height": 480, "f": 615.0, "model": "none", "D": ()},
+    "realsense-distorted": {
+        "width": 640,
+        "height": 480,
+        "f": 615.0,
+        "model": "plumb_bob",
+        "D": (-0.28, 0.09, 0.0008, -0.0005, -0.012),
+    },
+    "wide-rational": {
+        "width": 1280,
+        "height": 800,
+        "f": 560.0,
+        "model": "rational_polynomial",
+        "D": (0.9, -0.3, 0.0004, -0.0003, 0.02, 1.25, -0.15, 0.06),
+    },
+    "fisheye": {
+        "width": 1024,
+        "height": 768,
+        "f": 330.0,
+        "model": "equidistant",
+        "D": (-0.02, 0.004, -0.002, 0.0003),
+    },
+    "kitti": {"width": 1242, "height": 375, "f": 721.5, "model": "none", "D": ()},
+}
+"""Camera presets: image size, focal length (px; principal point at the centre), distortion."""
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Every knob of a simulated scene. Unknown keys are rejected by :func:`scenario_config`."""
+
+    object: str = "jackal"
+    """Target shape: jackal, car or person."""
+    n_objects: int = 1
+    """Targets in the scene (>= 2 writes masks/<stem>/<name>.png, several objects per frame)."""
+    n_frames: int = 2
+    """Number of synchronized lidar+camera frames."""
+    path: str = "across"
+    """Target placement: 'across' (the paper: drives across the view, frames from 0.6 m left to
+    0.6 m right of the optical axis at random depths in ``depth_range_m``), 'spread' (frames
+    spread over the depths ``depth_range_m`` and the width of the view, random headings)."""
+    depth_range_m: tuple[float, float] = (3.0, 4.0)
+    """Range of target distances ahead of the robot, metres."""
+    observer_step_m: float = 0.0
+    """Forward motion of the observing robot between frames (0 = static robot), metres."""
+    object_static: bool = False
+    """Targets stay put (only meaningful with a moving observer: a parked car seen twice)."""
+    lidar: str = "os1-32"
+    """Beam layout: os1-16, vlp-16, os1-32, vlp-32c (non-uniform), hdl-64, os1-64, os1-128."""
+    lidar_height_m: float = 0.75
+    """Height of the lidar above the ground."""
+    range_noise_m: float = 0.015
+    """Lidar range noise (standard deviation), metres."""
+    azimuth_stagger: float = 1.0
+    """Spread of the beams' firing azimuths, in columns: each beam of the unit gets a fixed random
+    offset in [0, stagger) columns (real units are calibrated per beam; 0 = all beams aligned)."""
+    dropout: float = 0.0
+    """Probability that a lidar return is missing."""
+    camera: str = "realsense"
+    """Camera preset: realsense, realsense-distorted, wide-rational, fisheye, kitti."""
+    camera_offset_m: tuple[float, float, float] = (0.25, 0.02, -0.12)
+    """Camera position in the lidar frame (x forward, y left, z up): mounted ahead of the lidar."""
+    camera_rpy_deg: tuple[float, float, float] = (0.5, 4.0, -1.0)
+    """Camera tilt in the lidar frame (roll, pitch, yaw), on top of looking along lidar +x."""
+    mount_jitter: tuple[float, float] = (2.0, 0.02)
+    """Per-seed random change of the true mounting: degrees per axis, metres per axis."""
+    mask_noise_px: float = 1.0
+    """Segmentation boundary noise (standard deviation of the outline displacement), pixels."""
+    mask_noise_correlation_px: float = 6.0
+    """Correlation length of the outline displacement along the outline, pixels."""
+    mask_bias_px: float = 0.0
+    """Systematic over- (+) or under- (-) segmentation, pixels."""
+    n_trees: int = 6
+    """Trees around the scene (static structure)."""
+    person_behind: bool = True
+    """A person standing behind the robot (out of the camera's view, in the lidar's)."""
+    n_other_cars: int = 0
+    """Parked cars away from the target's path (distractors)."""
+    init_rot_deg: float = 45.0
+    """Initial-guess error per Euler axis (random signs), degrees (the paper: 45)."""
+    init_trans_m: float = 0.5
+    """Initial-guess error per axis (random signs), metres (the paper: 0.5)."""
+    images: bool = True
+    """Render and write camera images (masks are always written)."""
+    object_clouds: bool = False
+    """Also write each target's own lidar points under data/objects/ (skips extraction)."""
+
+    def replace(self, **changes: object) -> ScenarioConfig:
+        return scenario_config(dataclasses.asdict(self) | changes)
+
+
+SCENARIOS: dict[str, dict[str, object]] = {
+    "paper": {},
+    "spread": {"n_frames": 8, "path": "spread", "depth_range_m": (2.0, 6.0)},
+    "spread-16-distorted": {
+        "n_frames": 8,
+        "path": "spread",
+        "depth_range_m": (2.0, 6.0),
+        "lidar": "vlp-16",
+        "camera": "realsense-distorted",
+    },
+    "fisheye": {
+        "n_frames": 8,
+        "path": "spread",
+        "depth_range_m": (2.0, 6.0),
+        "camera": "fisheye",
+    },
+    "car": {
+        "object": "car",
+        "n_frames": 4,
+        "path": "spread",
+        "depth_range_m": (7.0, 14.0),
+        "lidar": "hdl-64",
+        "camera": "kitti",
+        "lidar_height_m": 1.73,
+        "camera_offset_m": (0.27, -0.06, -0.08),
+        "camera_rpy_deg": (0.0, 0.5, 0.0),
+        "n_other_cars": 2,
+        "person_behind": False,
+    },
+    "person": {"object": "person", "n_frames": 4, "path": "spread", "depth_range_m": (3.0, 7.0)},
+    "multi": {"n_objects": 2, "n_frames": 2, "path": "spread", "depth_range_m": (3.0, 5.5)},
+}
+"""Named scenarios: overrides of :class:`ScenarioConfig` defaults ('paper' is the paper's setup)."""
+
+
+def scenario_config(values: dict[str, object]) -> ScenarioConfig:
+    """Build a config from a dict, rejecting unknown keys and checking ranges."""
+    names = {f.name for f in dataclasses.fields(ScenarioConfig)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"unknown scenario option(s): {', '.join(unknown)}")
+    vals = dict(values)
+    for key in ("depth_range_m", "camera_offset_m", "camera_rpy_deg", "mount_jitter"):
+        if key in vals:
+            vals[key] = tuple(float(v) for v in vals[key])  # type: ignore[union-attr]
+    cfg = ScenarioConfig(**vals)  # type: ignore[arg-type]
+    if cfg.object not in shapes.SHAPES:
+        raise ConfigError(
+            f"unknown object {cfg.object!r}; choose one of {', '.join(shapes.SHAPES)}"
+        )
+    if cfg.camera not in CAMERA_PRESETS:
+        raise ConfigError(
+            f"unknown camera {cfg.camera!r}; choose one of {', '.join(CAMERA_PRESETS)}"
+        )
+    if cfg.lidar not in sensors.LIDAR_PRESETS:
+        raise ConfigError(
+            f"unknown lidar {cfg.lidar!r}; choose one of {', '.join(sensors.LIDAR_PRESETS)}"
+        )
+    if cfg.path not in ("across", "spread"):
+        raise ConfigError(f"unknown path {cfg.path!r}; choose across or spread")
+    if cfg.n_frames < 1 or cfg.n_objects < 1:
+        raise ConfigError("n_frames and n_objects must be >= 1")
+    if not 0 < cfg.depth_range_m[0] <= cfg.depth_range_m[1]:
+        raise ConfigError(f"depth_range_m {cfg.depth_range_m} must be increasing and positive")
+    return cfg
+
+
+def named_scenario(name: str, **overrides: object) -> ScenarioConfig:
+    """The config of a named scenario (see :data:`SCENARIOS`) with optional overrides."""
+    if name not in SCENARIOS:
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    return scenario_config(SCENARIOS[name] | overrides)
+
+
+def make_camera(preset: str) -> Camera:
+    """The camera of a preset (principal point at the image centre)."""
+    p = CAMERA_PRESETS[preset]
+    w, h, f = int(p["width"]), int(p["height"]), float(p["f"])  # type: ignore[call-overload, arg-type]
+    K = np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return Camera(w, h, K, str(p["model"]), tuple(p["D"]), name=preset)  # type: ignore[arg-type]
+
+
+@dataclass
+class Simulation:
+    """A simulated dataset and everything that is true about it.
+
+    Attributes:
+        config: the scenario that made it; ``seed``: its random seed.
+        dataset: camera, frames (whole scans, images, masks), as a reader would return them.
+        T_cam_lidar_true: (4, 4) the exact extrinsic.
+        T_cam_lidar_init: (4, 4) the perturbed initial guess the scenario prescribes.
+        labels: per frame stem, the instance id of every point of ``frame.cloud`` (-1 never occurs:
+            every point is a hit); ``object_ids``: object name -> instance id.
+        T_world_lidar / T_world_objects: per frame stem, the robot's lidar pose and each object's pose.
+    """
+
+    config: ScenarioConfig
+    seed: int
+    dataset: Dataset
+    T_cam_lidar_true: FloatArray
+    T_cam_lidar_init: FloatArray
+    labels: dict[str, NDArray[np.int32]]
+    object_ids: dict[str, int]
+    T_world_lidar: dict[str, FloatArray] = field(default_factory=dict)
+    T_world_objects: dict[str, dict[str, FloatArray]] = field(default_factory=dict)
+
+    def object_points(self, stem: str, name: str) -> FloatArray:
+        """The true object points (N, 3) of one object in one frame's scan, lidar frame."""
+        frame = next(f for f in self.dataset.frames if f.stem == stem)
+        return frame.cloud.points[self.labels[stem] == self.object_ids[name]]
+
+
+# Instance ids: 0 ground, 1.. targets, 100+ trees, 200 person behind, 300+ other cars.
+GROUND_ID, TREE_ID0, PERSON_ID, CAR_ID0 = 0, 100, 200, 300
+
+
+def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
+    """Build the scene of ``config`` with random choices drawn from ``seed`` (deterministic)."""
+    rng = np.random.default_rng(seed)
+    camera = make_camera(config.camera)
+    lidar = _lidar(config, np.random.default_rng([seed, 7]))
+    T_cam_lidar = _true_extrinsic(config, rng)
+    T_init = perturb_T_cam_lidar(
+        T_cam_lidar,
+        rng.choice([-1.0, 1.0], 3) * config.init_rot_deg,
+        rng.choice([-1.0, 1.0], 3) * config.init_trans_m,
+    )
+    T_lidar_cam = invert_T(T_cam_lidar)
+    names = (
+        [config.object]
+        if config.n_objects == 1
+        else [f"{config.object}_{k + 1}" for k in range(config.n_objects)]
+    )
+    object_ids = {name: k + 1 for k, name in enumerate(names)}
+    observer = _observer_poses(config)
+    object_poses = _object_poses(config, camera, names, observer, rng)
+    static = _static_scene(config, observer, object_poses, rng)
+
+    frames, labels, T_world_lidar, T_world_objects = [], {}, {}, {}
+    for k in range(config.n_frames):
+        stem = f"{k:06d}"
+        T_wl = observer[k]
+        scene = Scene()
+        scene.extend(static)
+        for name in names:
+            scene.extend(shapes.SHAPES[config.object](object_poses[name][k], object_ids[name]))
+        sc = sensors.scan(scene, lidar, T_wl, rng)
+        view = sensors.render(scene, camera, T_wl @ T_lidar_cam, rng)
+        masks = {}
+        for name in names:
+            clean = view.instance == object_ids[name]
+            masks[SINGLE_OBJECT if config.n_objects == 1 else name] = sensors.noisy_mask(
+                clean,
+                rng,
+                config.mask_noise_px,
+                config.mask_noise_correlation_px,
+                config.mask_bias_px,
+            )
+        cloud = PointCloud(sc.points_lidar, {"intensity": sc.intensity, "ring": sc.ring})
+        obj_clouds = {}
+        if config.object_clouds:
+            for name in names:
+                key = SINGLE_OBJECT if config.n_objects == 1 else name
+                obj_clouds[key] = cloud.select(sc.instance == object_ids[name])
+        frames.append(
+            Frame(
+                stem,
+                cloud,
+                masks,
+                view.image_bgr if config.images else None,
+                obj_clouds,
+                timestamp_ns=k * 100_000_000,
+            )
+        )
+        labels[stem] = sc.instance
+        T_world_lidar[stem] = T_wl
+        T_world_objects[stem] = {n: object_poses[n][k] for n in names}
+    key_ids = {SINGLE_OBJECT: 1} if config.n_objects == 1 else object_ids
+    dataset = Dataset(camera, frames, None, T_cam_lidar)
+    return Simulation(
+        config, seed, dataset, T_cam_lidar, T_init, labels, key_ids, T_world_lidar, T_world_objects
+    )
+
+
+def _lidar(config: ScenarioConfig, rng: np.random.Generator) -> sensors.LidarModel:
+    base = sensors.LidarModel.preset(config.lidar)
+    step = 2 * np.pi / base.n_columns
+    offsets = rng.uniform(0.0, config.azimuth_stagger, len(base.elevations_deg)) * step
+    return dataclasses.replace(
+        base,
+        range_noise_m=config.range_noise_m,
+        dropout=config.dropout,
+        azimuth_offsets_rad=tuple(float(v) for v in offsets),
+    )
+
+
+def _true_extrinsic(config: ScenarioConfig, rng: np.random.Generator) -> FloatArray:
+    jr, jt = config.mount_jitter
+    rpy = np.asarray(config.camera_rpy_deg) + rng.uniform(-jr, jr, 3)
+    t = np.asarray(config.camera_offset_m) + rng.uniform(-jt, jt, 3)
+    T_lidar_cam = make_T(R_from_rpy_deg(rpy) @ R_BODY_OPTICAL, t)
+    return invert_T(T_lidar_cam)
+
+
+def _observer_poses(config: ScenarioConfig) -> list[FloatArray]:
+    """T_world_lidar per frame: the robot drives along world +x by observer_step_m per frame."""
+    poses = []
+    for k in range(config.n_frames):
+        yaw = np.radians(2.0 * k) if config.observer_step_m > 0 else 0.0
+        R = R_from_rpy_deg([0.0, 0.0, np.degrees(yaw)])
+        poses.append(make_T(R, [config.observer_step_m * k, 0.0, config.lidar_height_m]))
+    return poses
+
+
+def _object_poses(
+    config: ScenarioConfig,
+    camera: Camera,
+    names: list[str],
+    observer: list[FloatArray],
+    rng: np.random.Generator,
+) -> dict[str, list[FloatArray]]:
+    """T_world_object per object and frame, kept inside the camera's horizontal view."""
+    half_fov = (
+        np.arctan2(camera.width / 2.0, camera.fx)
+        if camera.distortion_model != "equidistant"
+        else np.radians(60.0)
+    )
+    lateral_frac = 0.55
+    d0, d1 = config.depth_range_m
+    n, m = config.n_frames, len(names)
+    poses: dict[str, list[FloatArray]] = {name: [] for name in names}
+    for j, name in enumerate(names):
+        if config.path == "across":
+            # the paper: the target drives across the view at 3-4 m; frames are taken as it
+            # crosses, from about 0.6 m left of the optical axis to 0.6 m right of it
+            depth = rng.uniform(d0, d1, n)
+            y_m = np.linspace(0.6, -0.6, n) + rng.uniform(-0.1, 0.1, n) if n > 1 else [0.0]
+            side = [y / (2.0 * x * np.tan(half_fov) * lateral_frac) for x, y in zip(depth, y_m)]
+        else:
+            depth = np.linspace(d0, d1, n) if n > 1 else [np.mean([d0, d1])]
+            depth = rng.permutation(depth) if m == 1 else depth
+            side = np.resize([0.55, -0.45, 0.1, -0.1, 0.35, -0.3], n)
+            side = side * (1 if j % 2 == 0 else -1) + rng.uniform(-0.08, 0.08, n)
+        for k in range(n):
+            x = depth[k] + (0.6 * j if m > 1 else 0.0)
+            y = side[k] * 2.0 * x * np.tan(half_fov) * lateral_frac
+            if m > 1:
+                y += (j - (m - 1) / 2) * 0.9 * x * np.tan(half_fov) * lateral_frac
+            yaw = (
+                -90.0 + rng.uniform(-25, 25) if config.path == "across" else rng.uniform(-180, 180)
+            )
+            T_lidar_obj = make_T(R_from_rpy_deg([0, 0, yaw]), [x, y, -config.lidar_height_m])
+            if config.object_static and k > 0:
+                poses[name].append(poses[name][0])
+                continue
+            poses[name].append(observer[k if not config.object_static else 0] @ T_lidar_obj)
+    return poses
+
+
+def _static_scene(
+    config: ScenarioConfig,
+    observer: list[FloatArray],
+    object_poses: dict[str, list[FloatArray]],
+    rng: np.random.Generator,
+) -> Scene:
+    s = Scene()
+    s.add(Plane((0.0, 0.0, 1.0), 0.0), GROUND_ID, 0.4)
+    keep_clear = [T[:2, 3] for T in observer] + [
+        T[:2, 3] for poses in object_poses.values() for T in poses
+    ]
+    segments = [(a, b) for a in keep_clear[: len(observer)] for b in keep_clear[len(observer) :]]
+    placed = 0
+    for _ in range(400):
+        if placed >= config.n_trees:
+            break
+        r, a = rng.uniform(5.0, 20.0), rng.uniform(-np.pi, np.pi)
+        xy = np.array([r * np.cos(a), r * np.sin(a)])
+        if min((_dist_to_segment(xy, p, q) for p, q in segments), default=9.0) < 2.5:
+            continue
+        s.extend(
+            shapes.tree(
+                (xy[0], xy[1]), rng.uniform(0.1, 0.3), rng.uniform(2.5, 5.0), TREE_ID0 + placed
+            )
+        )
+        placed += 1
+    if config.person_behind:
+        s.extend(shapes.person(make_T(np.eye(3), [-1.6, 0.4, 0.0]), PERSON_ID))
+    placed = 0
+    for _ in range(400):
+        if placed >= config.n_other_cars:
+            break
+        xy = np.array([rng.uniform(6.0, 25.0), rng.uniform(-10.0, 10.0)])
+        if min((_dist_to_segment(xy, p, q) for p, q in segments), default=9.0) < 3.5:
+            continue
+        T = make_T(R_from_rpy_deg([0, 0, rng.uniform(-180, 180)]), [xy[0], xy[1], 0.0])
+        s.extend(shapes.car(T, CAR_ID0 + placed))
+        placed += 1
+    return s
+
+
+def _dist_to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    ab = b - a
+    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * ab)))

@@ -1,0 +1,190 @@
+"""Simulated sensors: a spinning multi-beam lidar and a camera that renders masks and images."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import gaussian_filter
+
+from icpnp.camera import Camera
+from icpnp.errors import ConfigError
+from icpnp.simulate.raycast import Scene
+
+FloatArray = NDArray[np.float64]
+
+# Real non-uniform layout: Velodyne VLP-32C beam elevations (deg), dense around the horizon.
+_VLP32C = (
+    -25.0,
+    -15.639,
+    -11.31,
+    -8.843,
+    -7.254,
+    -6.148,
+    -5.333,
+    -4.667,
+    -4.0,
+    -3.667,
+    -3.333,
+    -3.0,
+    -2.667,
+    -2.333,
+    -2.0,
+    -1.667,
+    -1.333,
+    -1.0,
+    -0.667,
+    -0.333,
+    0.0,
+    0.333,
+    0.667,
+    1.0,
+    1.333,
+    1.667,
+    2.333,
+    3.333,
+    4.667,
+    7.0,
+    10.333,
+    15.0,
+)
+
+LIDAR_PRESETS: dict[str, tuple[tuple[float, ...], int]] = {
+    "os1-16": (tuple(np.linspace(-16.6, 16.6, 16)), 1024),
+    "vlp-16": (tuple(np.linspace(-15.0, 15.0, 16)), 1800),
+    "os1-32": (tuple(np.linspace(-22.5, 22.5, 32)), 1024),
+    "vlp-32c": (_VLP32C, 1800),
+    "hdl-64": (tuple(np.linspace(2.0, -24.9, 64)[::-1]), 2048),
+    "os1-64": (tuple(np.linspace(-22.5, 22.5, 64)), 1024),
+    "os1-128": (tuple(np.linspace(-22.5, 22.5, 128)), 1024),
+}
+"""Beam layouts: name -> (beam elevations in degrees, columns per revolution)."""
+
+
+@dataclass(frozen=True)
+class LidarModel:
+    """A spinning lidar: beam elevations, columns per turn, range limits and noise."""
+
+    elevations_deg: tuple[float, ...]
+    n_columns: int
+    range_noise_m: float = 0.015
+    min_range_m: float = 0.3
+    max_range_m: float = 100.0
+    dropout: float = 0.0
+    azimuth_offsets_rad: tuple[float, ...] = ()
+    """Per-beam azimuth offset (real units fire their beams at staggered azimuths); empty = 0."""
+
+    @classmethod
+    def preset(cls, name: str, **kwargs: float) -> LidarModel:
+        if name not in LIDAR_PRESETS:
+            raise ConfigError(f"unknown lidar {name!r}; choose one of {', '.join(LIDAR_PRESETS)}")
+        el, cols = LIDAR_PRESETS[name]
+        return cls(tuple(sorted(el)), cols, **kwargs)  # type: ignore[arg-type]
+
+    def ray_directions(self, azimuth_phase_rad: float) -> tuple[FloatArray, NDArray[np.uint16]]:
+        """Unit directions (B*C, 3) in the lidar frame, column-major, and their ring index (0 = lowest)."""
+        el = np.radians(np.asarray(self.elevations_deg))
+        az = azimuth_phase_rad + 2 * np.pi * np.arange(self.n_columns) / self.n_columns
+        E, A = np.meshgrid(el, az)  # (C, B)
+        if self.azimuth_offsets_rad:
+            A = A + np.asarray(self.azimuth_offsets_rad)[None, :]
+        d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
+        ring = np.broadcast_to(np.arange(len(el), dtype=np.uint16), E.shape)
+        return d.reshape(-1, 3), ring.reshape(-1).copy()
+
+
+@dataclass
+class LidarScan:
+    """A simulated scan in the lidar frame, with per-point truth."""
+
+    points_lidar: FloatArray
+    intensity: NDArray[np.float32]
+    ring: NDArray[np.uint16]
+    instance: NDArray[np.int32]
+
+
+def scan(
+    scene: Scene, lidar: LidarModel, T_world_lidar: FloatArray, rng: np.random.Generator
+) -> LidarScan:
+    """Ray-cast one lidar revolution (a random azimuth phase; motion during the turn is ignored)."""
+    dirs, ring = lidar.ray_directions(rng.uniform(0, 2 * np.pi / lidar.n_columns))
+    R, o = T_world_lidar[:3, :3], T_world_lidar[:3, 3]
+    hits = scene.cast(o, dirs @ R.T)
+    keep = np.isfinite(hits.t) & (hits.t >= lidar.min_range_m) & (hits.t <= lidar.max_range_m)
+    if lidar.dropout > 0:
+        keep &= rng.random(len(keep)) >= lidar.dropout
+    r = hits.t[keep] + rng.normal(0.0, lidar.range_noise_m, keep.sum())
+    pts = dirs[keep] * r[:, None]
+    cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal[keep], dirs[keep] @ R.T))
+    albedo = scene.albedo_of(hits.primitive[keep])
+    intensity = np.clip(255 * albedo * (0.3 + 0.7 * cos_inc) + rng.normal(0, 2, len(r)), 0, 255)
+    return LidarScan(
+        pts,
+        intensity.astype(np.float32),
+        ring[keep],
+        scene.instance_of(hits.primitive[keep]).astype(np.int32),
+    )
+
+
+@dataclass
+class CameraView:
+    """A rendered camera frame: instance id per pixel (-1 = sky) and a BGR image."""
+
+    instance: NDArray[np.int32]
+    image_bgr: NDArray[np.uint8]
+
+
+def render(
+    scene: Scene, camera: Camera, T_world_cam: FloatArray, rng: np.random.Generator
+) -> CameraView:
+    """Ray-cast every pixel centre through the camera model (occlusion included)."""
+    rays = camera.unproject(camera.pixel_grid())
+    R, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    dirs = rays @ R.T
+    hits = scene.cast(o, dirs)
+    inst = scene.instance_of(hits.primitive).reshape(camera.height, camera.width)
+    # shading: Lambert with a fixed sun, a procedural texture so that images carry features
+    sun = np.array([0.4, 0.3, 0.87])
+    sun /= np.linalg.norm(sun)
+    lambert = np.clip(hits.normal @ sun, 0.0, 1.0)
+    albedo = scene.albedo_of(hits.primitive)
+    p = o + dirs * np.where(np.isfinite(hits.t), hits.t, 0.0)[:, None]
+    tex = 0.5 + 0.25 * np.sin(9.0 * p[:, 0] + 4.0 * p[:, 2]) * np.sin(7.0 * p[:, 1] + 3.0 * p[:, 2])
+    tex += 0.15 * np.sin(31.0 * p[:, 0]) * np.sin(29.0 * p[:, 1] + 17.0 * p[:, 2])
+    grey = albedo * (0.35 + 0.65 * lambert) * (0.6 + 0.8 * tex)
+    sky = 0.75 + 0.2 * np.clip(-dirs[:, 2], -1, 1)
+    grey = np.where(hits.primitive >= 0, grey, sky)
+    tint = np.array([0.9, 1.0, 1.05])
+    img = np.clip(255 * grey[:, None] * tint + rng.normal(0, 2.0, (len(grey), 1)), 0, 255)
+    return CameraView(
+        inst.astype(np.int32), img.reshape(camera.height, camera.width, 3).astype(np.uint8)
+    )
+
+
+def noisy_mask(
+    mask: NDArray[np.bool_],
+    rng: np.random.Generator,
+    boundary_noise_px: float,
+    correlation_px: float = 6.0,
+    bias_px: float = 0.0,
+) -> NDArray[np.bool_]:
+    """Segmentation-like mask errors: the outline moves by a smooth random field.
+
+    The clean outline is shifted outwards by ``bias_px`` plus a Gaussian random field with standard
+    deviation ``boundary_noise_px`` and correlation length ``correlation_px`` (what a segmenter does:
+    wobbly, locally consistent outlines rather than salt-and-pepper noise).
+    """
+    if boundary_noise_px <= 0 and bias_px == 0:
+        return mask.copy()
+    m = mask.astype(np.uint8)
+    d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    d_out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    sdf = np.where(mask, -(d_in - 0.5), d_out - 0.5)
+    field = np.zeros(mask.shape)
+    if boundary_noise_px > 0:
+        white = rng.normal(size=mask.shape)
+        field = gaussian_filter(white, correlation_px, mode="reflect")
+        field *= boundary_noise_px / max(field.std(), 1e-12)
+    return np.asarray((sdf - bias_px - field) < 0, dtype=bool)

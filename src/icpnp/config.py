@@ -76,11 +76,49 @@ class QualityConfig:
 
 
 @dataclass(frozen=True)
+class ExtractionConfig:
+    """Finding each masked object's points in whole lidar scans (Sec. 3.4 of the paper)."""
+
+    view_margin_deg: float = 70.0
+    """In-view cut: keep points within the camera's half field of view plus this margin around
+    the guessed optical axis (45 deg on each of roll, pitch and yaw, the paper's initial error,
+    tilts the optical axis by up to 65 deg)."""
+    min_range_m: float = 0.5
+    """Points closer than this to the lidar are dropped (the robot itself)."""
+    max_range_m: float = 80.0
+    """Points farther than this are dropped."""
+    ground_threshold_m: float = 0.10
+    """Points closer than this to the local ground plane are ground."""
+    ground_cell_m: float = 4.0
+    """Size of the cells in which the ground height is re-estimated (slopes, bumps)."""
+    ground_max_tilt_deg: float = 25.0
+    """Largest angle between the ground normal and the lidar z axis."""
+    regrow_height_m: float = 0.04
+    """Near-ground points this high above the ground that touch an object are given back to it
+    (wheels, feet)."""
+    cluster_gap_m: float = 0.25
+    """Neighbouring returns belong to one cluster when their ranges differ by less than this..."""
+    cluster_gap_per_m: float = 0.04
+    """...plus this fraction of their range."""
+    min_cluster_points: int = 12
+    """Smallest cluster considered as an object."""
+    max_cluster_size_m: float = 15.0
+    """Largest object extent considered."""
+    change_distance_m: float = 0.2
+    """A point counts as moved when no point of another scan lies within this distance."""
+    max_solid_angle_ratio: float = 3.0
+    """A cluster can be a mask's object when their solid angles differ by at most this factor."""
+    max_bearing_misfit_deg: float = 6.0
+    """An association is accepted when every object's bearing fits the common rotation this well."""
+
+
+@dataclass(frozen=True)
 class CalibrationConfig:
     """Every section."""
 
     solver: SolverConfig = field(default_factory=SolverConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
+    extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -66,9 +66,20 @@ def mounting_rotation(name: str) -> FloatArray:
     return R_lidar_cam.T
 
 
-def mask_bearing(obs: Observation, camera: Camera, max_pixels: int = 2000) -> FloatArray:
-    """Mean unit viewing ray (3,) of the mask's pixels, camera frame."""
-    px = obs.field.pixels_uv
+def mask_bearing(obs: Observation, camera: Camera) -> FloatArray:
+    """Mean unit viewing ray (3,) of an observation's mask pixels, camera frame."""
+    return mean_ray(obs.field.pixels_uv, camera)
+
+
+def mask_bearing_of_mask(mask: NDArray[np.bool_], camera: Camera) -> FloatArray:
+    """Mean unit viewing ray (3,) of a mask's pixels, camera frame."""
+    v, u = np.nonzero(mask)
+    return mean_ray(np.stack([u, v], axis=1).astype(float), camera)
+
+
+def mean_ray(pixels_uv: FloatArray, camera: Camera, max_pixels: int = 2000) -> FloatArray:
+    """Mean unit viewing ray (3,) of pixels (N, 2), camera frame."""
+    px = pixels_uv
     if len(px) > max_pixels:
         px = px[:: len(px) // max_pixels + 1]
     rays = camera.unproject(px)

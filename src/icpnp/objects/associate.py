@@ -1,0 +1,214 @@
+"""Which cluster is each mask's object?
+
+The initial guess can be 45 degrees off, so association does not trust projections. It uses what
+a rotation preserves:
+
+- every observation's object direction: the mask's mean viewing ray (camera) and the cluster's
+  centroid direction (lidar) must be related by one common rotation for all observations; two
+  observations fix it (the angle between two objects is the same for both sensors);
+- the object's apparent size: the mask's solid angle and the cluster's (returns x sample area)
+  agree within a factor;
+- one object keeps its physical size across frames; two masks of one frame are two clusters.
+
+Search: the two observations farthest apart in the image anchor the rotation (every pair of
+their candidates is tried); every other observation takes its best-fitting candidate under it;
+the best total score wins.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.initialization import kabsch
+
+FloatArray = NDArray[np.float64]
+
+BEARING_SIGMA_DEG = 3.0
+"""Scale of bearing misfits in the association score."""
+
+
+@dataclass
+class Candidate:
+    """A cluster of one scan that could be an object."""
+
+    frame: str
+    label: int
+    index: NDArray[np.int64]
+    centroid: FloatArray
+    bearing: FloatArray
+    solid_angle_sr: float
+    extent_m: float
+    moved_fraction: float = 0.0
+
+
+@dataclass
+class MaskSummary:
+    """What association needs of a mask: its frame, name, mean ray and solid angle."""
+
+    frame: str
+    name: str
+    bearing: FloatArray
+    solid_angle_sr: float
+
+
+@dataclass
+class Association:
+    """The chosen candidate per observation (None: dropped), misfits, and the rotation."""
+
+    choice: list[Candidate | None]
+    misfit_deg: list[float]
+    R_cam_lidar: FloatArray | None
+    score: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _angle_deg(a: FloatArray, b: FloatArray) -> FloatArray:
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def _unary(c: Candidate, m: MaskSummary, max_ratio: float) -> float:
+    ratio = c.solid_angle_sr / max(m.solid_angle_sr, 1e-12)
+    if not 1.0 / max_ratio <= ratio <= max_ratio:
+        return np.inf
+    return float(abs(np.log(ratio))) - 0.5 * c.moved_fraction
+
+
+def _prior(R: FloatArray, guesses: list[FloatArray], max_deg: float) -> float:
+    """Penalty for rotations far from every guess (none without guesses)."""
+    if not guesses:
+        return 0.0
+    ang = min(
+        float(np.degrees(np.arccos(np.clip((np.trace(G.T @ R) - 1) / 2, -1, 1)))) for G in guesses
+    )
+    return 0.0 if ang <= max_deg else ((ang - max_deg) / 10.0) ** 2
+
+
+def associate(
+    masks: list[MaskSummary],
+    candidates: dict[str, list[Candidate]],
+    guesses: list[FloatArray],
+    max_ratio: float,
+    max_misfit_deg: float,
+    guess_margin_deg: float,
+    keep: int = 6,
+) -> Association:
+    """Pick one candidate per mask (or none), see the module docstring."""
+    pools: list[list[tuple[float, Candidate]]] = []
+    for m in masks:
+        scored = [(_unary(c, m, max_ratio), c) for c in candidates.get(m.frame, [])]
+        scored = sorted([s for s in scored if np.isfinite(s[0])], key=lambda s: s[0])[:keep]
+        pools.append(scored)
+    usable = [i for i, p in enumerate(pools) if p]
+    notes = [f"{masks[i].frame}/{masks[i].name}: no cluster of a plausible size"
+             for i in range(len(masks)) if not pools[i]]
+    if not usable:
+        return Association([None] * len(masks), [float("nan")] * len(masks), None, np.inf, notes)
+    cam_b = np.array([m.bearing for m in masks])
+    if len(usable) == 1 or _spread_deg(cam_b[usable]) < 3.0:
+        return _single(masks, pools, usable, guesses, guess_margin_deg, notes)
+    i0, i1 = _farthest_pair(cam_b, usable)
+    best: Association | None = None
+    for (u0, c0), (u1, c1) in itertools.product(pools[i0], pools[i1]):
+        if c0 is c1:
+            continue
+        R = kabsch(np.array([c0.bearing, c1.bearing]), cam_b[[i0, i1]])
+        choice: list[Candidate | None] = [None] * len(masks)
+        choice[i0], choice[i1] = c0, c1
+        for i in usable:
+            if i in (i0, i1):
+                continue
+            taken = {id(c) for k, c in enumerate(choice) if c is not None and masks[k].frame == masks[i].frame}
+            opts = [(u + (_angle_deg(R @ c.bearing, cam_b[i]) / BEARING_SIGMA_DEG) ** 2, c)
+                    for u, c in pools[i] if id(c) not in taken]
+            if opts:
+                choice[i] = min(opts, key=lambda o: o[0])[1]
+        cand = _score(masks, choice, pools, cam_b, guesses, guess_margin_deg)
+        if best is None or cand.score < best.score:
+            best = cand
+    assert best is not None
+    best.notes = notes + best.notes
+    return _drop_misfits(masks, best, max_misfit_deg, cam_b)
+
+
+def _score(
+    masks: list[MaskSummary], choice: list[Candidate | None],
+    pools: list[list[tuple[float, Candidate]]], cam_b: FloatArray, guesses: list[FloatArray],
+    guess_margin_deg: float,
+) -> Association:
+    used = [i for i, c in enumerate(choice) if c is not None]
+    lid = np.array([choice[i].bearing for i in used])  # type: ignore[union-attr]
+    R = kabsch(lid, cam_b[used])
+    mis = _angle_deg(lid @ R.T, cam_b[used])
+    unary = sum(next(u for u, c in pools[i] if c is choice[i]) for i in used)
+    size = 0.0
+    for a, b in itertools.combinations(used, 2):
+        if masks[a].name == masks[b].name:  # one object keeps its size across frames
+            size += abs(np.log(choice[a].extent_m / max(choice[b].extent_m, 1e-6)))  # type: ignore[union-attr]
+    score = float(unary + ((mis / BEARING_SIGMA_DEG) ** 2).sum() + size
+                  + _prior(R, guesses, guess_margin_deg) + 20.0 * (len(masks) - len(used)))
+    misfit = [float("nan")] * len(masks)
+    for k, i in enumerate(used):
+        misfit[i] = float(mis[k])
+    return Association(list(choice), misfit, R, score)
+
+
+def _drop_misfits(
+    masks: list[MaskSummary], a: Association, max_misfit_deg: float, cam_b: FloatArray
+) -> Association:
+    """Drop observations whose bearing does not fit the common rotation, worst first."""
+    while True:
+        used = [i for i, c in enumerate(a.choice) if c is not None]
+        if len(used) < 3:
+            break
+        worst = max(used, key=lambda i: a.misfit_deg[i])
+        if a.misfit_deg[worst] <= max_misfit_deg:
+            break
+        a.notes.append(
+            f"{masks[worst].frame}/{masks[worst].name}: no cluster fits the mask "
+            f"(bearing misfit {a.misfit_deg[worst]:.1f} deg)"
+        )
+        a.choice[worst] = None
+        a.misfit_deg[worst] = float("nan")
+        used.remove(worst)
+        lid = np.array([a.choice[i].bearing for i in used])  # type: ignore[union-attr]
+        a.R_cam_lidar = kabsch(lid, cam_b[used])
+        mis = _angle_deg(lid @ a.R_cam_lidar.T, cam_b[used])
+        for k, i in enumerate(used):
+            a.misfit_deg[i] = float(mis[k])
+    return a
+
+
+def _single(
+    masks: list[MaskSummary], pools: list[list[tuple[float, Candidate]]], usable: list[int],
+    guesses: list[FloatArray], guess_margin_deg: float, notes: list[str],
+) -> Association:
+    """Bearings cannot fix a rotation: size, motion and the guess decide."""
+    choice: list[Candidate | None] = [None] * len(masks)
+    for i in usable:
+        def cost(uc: tuple[float, Candidate], i: int = i) -> float:
+            u, c = uc
+            if not guesses:
+                return u
+            ang = min(float(_angle_deg(G @ c.bearing, masks[i].bearing)) for G in guesses)
+            return u + max(0.0, ang - guess_margin_deg) / 10.0
+        choice[i] = min(pools[i], key=cost)[1]
+    notes = notes + ["association from size and the initial guess only (objects seen in one "
+                     "direction): check the overlay"]
+    return Association(choice, [float("nan")] * len(masks), None, 0.0, notes)
+
+
+def _spread_deg(v: FloatArray) -> float:
+    return float(_angle_deg(v[:, None, :], v[None, :, :]).max()) if len(v) > 1 else 0.0
+
+
+def _farthest_pair(v: FloatArray, usable: list[int]) -> tuple[int, int]:
+    best, pair = -1.0, (usable[0], usable[1])
+    for a, b in itertools.combinations(usable, 2):
+        ang = float(_angle_deg(v[a], v[b]))
+        if ang > best:
+            best, pair = ang, (a, b)
+    return pair

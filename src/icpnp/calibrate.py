@@ -176,7 +176,8 @@ def solve(
         converged, iterations, history = trace.converged, trace.iterations, trace.history
     timings["solve"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = _assess(obs, camera, T, T0, method, converged, iterations, history, cfg)
+    result = _assess(obs, camera, T, T0, method, converged, iterations, history, cfg,
+                     check_deviation=mounting != "all")
     result.start = {"mode": start, "hypotheses": len(hypotheses)}
     timings["quality"] = time.perf_counter() - t0
     result.timings_s = timings
@@ -243,10 +244,14 @@ def _assess(
     iterations: int,
     history: list[dict[str, float]],
     cfg: CalibrationConfig,
+    check_deviation: bool = True,
 ) -> CalibrationResult:
-    reports = [observation_report(o, camera, T) for o in obs]
+    reports = [observation_report(o, camera, T, cfg.solver.mask_sigma_px) for o in obs]
     fine = SilhouetteObjective(obs, camera, cfg.solver, coverage=False)
-    unc = uncertainty(obs, camera, T, fine, cfg.solver.huber_k, cfg.solver.fine_loss)
+    unc = uncertainty(
+        obs, camera, T, fine, cfg.solver.huber_k, cfg.solver.fine_loss,
+        cfg.quality.covariance_inflation,
+    )
     warnings = geometry_warnings(unc, cfg.quality)
     if len(obs) < 2:
         warnings.insert(0, "only one observation: add a frame with the object elsewhere in view")
@@ -256,9 +261,18 @@ def _assess(
     mean_iou = float(np.mean([r.iou for r in reports]))
     if mean_iou < cfg.quality.min_iou:
         reasons.append(f"footprint-vs-mask IoU {mean_iou:.2f} < {cfg.quality.min_iou:.2f}")
-    rms = np.nanmedian([r.edge_rms_px for r in reports])
-    if not np.isfinite(rms) or rms > cfg.quality.max_edge_rms_px:
-        reasons.append(f"edge residual {rms:.1f} px > {cfg.quality.max_edge_rms_px:.1f} px")
+    ratio = np.nanmedian([r.edge_rms_ratio for r in reports])
+    if not np.isfinite(ratio) or ratio > cfg.quality.max_edge_rms_ratio:
+        reasons.append(f"silhouette edges miss the mask outlines by {ratio:.1f}x their expected "
+                       f"error (limit {cfg.quality.max_edge_rms_ratio:.1f}x)")
+    if check_deviation:
+        dev = rotation_angle_deg(T[:3, :3], T0[:3, :3])
+        if dev > cfg.quality.max_init_deviation_deg:
+            reasons.append(
+                f"the result is turned {dev:.0f} deg from the initial guess/mounting (limit "
+                f"{cfg.quality.max_init_deviation_deg:.0f}): wrong mounting, or the lidar points "
+                "are not the masked object; try --mounting all if the mounting is unknown"
+            )
     lost = [r for r in reports if r.in_image_fraction < 0.5]
     for r in lost:
         reasons.append(f"{r.frame}/{r.object}: most object points project outside the image")

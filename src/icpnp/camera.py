@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+from numpy.polynomial import Polynomial
 from numpy.typing import ArrayLike, NDArray
 
 from icpnp.errors import ConfigError
@@ -35,6 +36,18 @@ _ALIASES = {"": "none", "pinhole": "none", "radtan": "plumb_bob", "fisheye": "eq
 
 MIN_DEPTH_M = 1e-3
 """Points closer than this along the optical axis (or behind it) do not project."""
+
+
+def _first_positive_root(polys: list[Polynomial]) -> float:
+    """Smallest real root > 0 of any of the polynomials (inf when there is none)."""
+    best = float("inf")
+    for poly in polys:
+        roots = poly.roots()
+        real = roots.real[np.abs(roots.imag) <= 1e-9 * np.maximum(1.0, np.abs(roots))]
+        real = real[real > 0.0]
+        if len(real):
+            best = min(best, float(real.min()))
+    return best
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,24 +78,38 @@ class Camera:
                 f"unknown distortion_model {self.distortion_model!r}; "
                 f"expected one of {', '.join(DISTORTION_MODELS)}"
             )
-        K = np.array(self.K, dtype=float).reshape(3, 3)
-        if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1.0:
+        try:
+            K = np.array(self.K, dtype=float).reshape(3, 3)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"camera matrix K must be 3x3 numbers, got {self.K!r}") from err
+        # project() reads only fx, s, cx, fy, cy: any other entry must have its fixed value
+        if (
+            not np.all(np.isfinite(K))
+            or K[0, 0] <= 0
+            or K[1, 1] <= 0
+            or K[2, 2] != 1.0
+            or np.any(K[[1, 2, 2], [0, 0, 1]] != 0.0)
+        ):
             raise ConfigError(f"camera matrix K is not a valid intrinsic matrix: {K.tolist()}")
-        if int(self.width) <= 0 or int(self.height) <= 0:
+        try:
+            width, height = int(self.width), int(self.height)
+            d = [float(x) for x in self.D]
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"invalid image size or distortion coefficients: {err}") from err
+        if width <= 0 or height <= 0:
             raise ConfigError(f"image size {self.width}x{self.height} is not positive")
         n = _N_COEFFS[model]
-        d = [float(x) for x in self.D]
+        if not all(np.isfinite(d)):
+            raise ConfigError(f"distortion coefficients are not finite: {d}")
         if len(d) > n and any(abs(x) > 0 for x in d[n:]):
             raise ConfigError(f"{model} takes {n} distortion coefficients, got {len(d)}: {d}")
         d = (d + [0.0] * n)[:n]
-        if not all(np.isfinite(d)):
-            raise ConfigError(f"distortion coefficients are not finite: {d}")
         K.setflags(write=False)
         object.__setattr__(self, "distortion_model", model)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "D", tuple(d))
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "width", width)
+        object.__setattr__(self, "height", height)
 
     # ------------------------------------------------------------------ basic properties
     @property
@@ -121,7 +148,7 @@ class Camera:
         K[1, 2] = (self.cy + 0.5) * sy - 0.5
         return Camera(width, height, K, self.distortion_model, self.D, self.name)
 
-    # ------------------------------------------------------------------ distortion in normalised coords
+    # ------------------------------------------------------------ distortion in normalised coords
     def distort_normalized(self, xy: ArrayLike) -> FloatArray:
         """Apply lens distortion to undistorted normalised coordinates (N, 2) -> (N, 2)."""
         return self._distort(np.asarray(xy, dtype=float).reshape(-1, 2), jacobian=False)[0]
@@ -191,29 +218,61 @@ class Camera:
 
     @cached_property
     def max_valid_radius(self) -> float:
-        """Largest undistorted normalised radius tan(theta) up to which distortion is monotonic.
+        """Largest undistorted normalised radius tan(theta) up to which projection is one-to-one.
 
-        Beyond it the polynomial folds back; such points are reported as not valid.
+        Distortion polynomials fold back at large field angles and would map far off-axis points
+        onto pixels that belong to other rays; points beyond this radius are reported as not
+        valid. Over the whole half-space z > 0 (a lens that folds only at 87 degrees still
+        folds), it is the first positive root of the radial map's derivative (or of the rational
+        model's denominator) and, with tangential terms, the radius inside which they cannot
+        make two rays meet (see :meth:`_injective_radius`).
         """
         if self.distortion_model == "none":
             return float("inf")
+        s = Polynomial([0.0, 1.0])  # s = r^2 (radtan) or theta^2 (equidistant)
         if self.distortion_model == "equidistant":
-            th = np.linspace(0.0, np.pi / 2 - 1e-6, 20001)
             k1, k2, k3, k4 = self.D
-            th2 = th * th
-            dthd = 1.0 + th2 * (3 * k1 + th2 * (5 * k2 + th2 * (7 * k3 + th2 * 9 * k4)))
-            bad = np.nonzero(dthd <= 0.0)[0]
-            th_max = th[bad[0] - 1] if len(bad) else th[-1]
+            # d theta_d / d theta = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3 + 9 k4 s^4
+            s_max = _first_positive_root([Polynomial([1.0, 3 * k1, 5 * k2, 7 * k3, 9 * k4])])
+            th_max = np.sqrt(s_max)
             return float(np.tan(th_max)) if th_max < np.pi / 2 - 1e-3 else float("inf")
+        num, den = self._radial_polynomials()
+        # r_d = r num(s) / den(s);  d r_d / d r = [num den + 2 s (num' den - num den')] / den^2
+        slope = num * den + 2.0 * s * (num.deriv() * den - num * den.deriv())
+        # stop just short of a pole of the rational model, where r_d is infinite
+        pole = float(np.sqrt(_first_positive_root([den]))) * (1.0 - 1e-9)
+        fold = min(float(np.sqrt(_first_positive_root([slope]))), pole)
+        return self._injective_radius(fold, num, den, slope)
+
+    def _radial_polynomials(self) -> tuple[Polynomial, Polynomial]:
+        """Numerator and denominator of the radial factor of plumb_bob / rational, in s = r^2."""
         d = self.D
         k4, k5, k6 = (d[5], d[6], d[7]) if len(d) == 8 else (0.0, 0.0, 0.0)
-        r = np.linspace(0.0, 20.0, 200001)[1:]
-        r2 = r * r
-        num = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
-        den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        rd = r * num / den
-        bad = np.nonzero((np.diff(rd) <= 0.0) | (den[1:] <= 0.0))[0]
-        return float(r[bad[0]]) if len(bad) else float("inf")
+        return Polynomial([1.0, d[0], d[1], d[4]]), Polynomial([1.0, k4, k5, k6])
+
+    def _injective_radius(
+        self, fold: float, num: Polynomial, den: Polynomial, slope: Polynomial
+    ) -> float:
+        """Radius r_m <= fold of a disk on which radial + tangential distortion is one-to-one.
+
+        The radial map R has singular values r_d / r and d r_d / d r; with m their minimum over
+        the disk, |R(a) - R(b)| >= m |a - b|. The tangential map T is quadratic, so its Jacobian
+        norm is at most c r_m on the disk and |T(a) - T(b)| <= c r_m |a - b|. Two points of the
+        disk with the same image need m <= c r_m, so the disk is safe while m > c r_m.
+        """
+        p1, p2 = self.D[2], self.D[3]
+        if (p1 == 0.0 and p2 == 0.0) or fold <= 1e-4:
+            return fold
+        phi = np.linspace(0.0, 2.0 * np.pi, 721)
+        x, y = np.cos(phi), np.sin(phi)
+        a, b, e = 2 * p1 * y + 6 * p2 * x, 2 * p1 * x + 2 * p2 * y, 6 * p1 * y + 2 * p2 * x
+        # largest |eigenvalue| of the symmetric tangential Jacobian [[a, b], [b, e]] at r = 1
+        c = 1.01 * float(np.max(np.abs((a + e) / 2) + np.hypot((a - e) / 2, b)))
+        r = np.geomspace(1e-4, min(fold, 1e6), 20001)
+        s = r * r
+        sigma = np.minimum(num(s) / den(s), slope(s) / den(s) ** 2)
+        bad = np.nonzero(np.minimum.accumulate(sigma) <= c * r)[0]
+        return float(r[bad[0] - 1]) if len(bad) else float(r[-1])
 
     # ------------------------------------------------------------------ projection
     def project(self, points_cam: ArrayLike) -> tuple[FloatArray, BoolArray]:
@@ -280,16 +339,25 @@ class Camera:
         """Undistorted normalised coordinates (N, 2) of pixels (N, 2): the inverse of projection.
 
         Uses Newton steps on the distortion model (converges where OpenCV's fixed-point iteration
-        can stall on strong distortion). Returns NaN rows where it does not converge.
+        can stall on strong distortion); the fisheye model is inverted in theta, safeguarded by
+        bisection. Returns NaN rows for pixels the model does not reach (beyond the fold, or past
+        90 degrees of a fisheye) and where it does not converge.
         """
         uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
         K = self.K
-        yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
-        xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
-        target = np.stack([xd, yd], axis=1)
-        if self.distortion_model == "none":
-            return target
-        xy = self._initial_undistort(target)
+        with np.errstate(over="ignore", invalid="ignore"):
+            # pixels the model cannot reach make Newton diverge; they end as NaN rows
+            yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+            xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+            target = np.stack([xd, yd], axis=1)
+            if self.distortion_model == "none":
+                return target
+            if self.distortion_model == "equidistant":
+                return self._undistort_fisheye(target, 3 * iterations)
+            return self._undistort_newton(target, iterations)
+
+    def _undistort_newton(self, target: FloatArray, iterations: int) -> FloatArray:
+        xy = target.copy()
         for _ in range(iterations):
             f, J = self._distort(xy, jacobian=True)
             assert J is not None
@@ -302,18 +370,42 @@ class Camera:
             if np.nanmax(np.abs(err), initial=0.0) < 1e-12:
                 break
         residual = np.abs(self._distort(xy, jacobian=False)[0] - target).max(axis=1)
-        bad = ~(residual < 1e-8) | (np.hypot(xy[:, 0], xy[:, 1]) > self.max_valid_radius)
+        bad = ~(residual < 1e-8) | ~(np.hypot(xy[:, 0], xy[:, 1]) <= self.max_valid_radius)
         xy[bad] = np.nan
         return xy
 
-    def _initial_undistort(self, target: FloatArray) -> FloatArray:
-        if self.distortion_model == "equidistant":
-            # invert theta_d ~ theta, r = tan(theta): a good start for Newton
-            rd = np.hypot(target[:, 0], target[:, 1])
-            th = np.clip(rd, 0.0, np.pi / 2 - 1e-3)
-            scale = np.where(rd > 1e-12, np.tan(th) / np.maximum(rd, 1e-12), 1.0)
-            return target * scale[:, None]
-        return target.copy()
+    def _undistort_fisheye(self, target: FloatArray, iterations: int) -> FloatArray:
+        """Solve theta_d(theta) = |xy_d| for theta in [0, theta_max]; xy = tan(theta) * unit."""
+        k1, k2, k3, k4 = self.D
+
+        def theta_d(th: FloatArray) -> FloatArray:
+            th2 = th * th
+            return th * (1.0 + th2 * (k1 + th2 * (k2 + th2 * (k3 + th2 * k4))))
+
+        rd = np.hypot(target[:, 0], target[:, 1])
+        th_max = float(np.arctan(self.max_valid_radius))  # pi / 2 when unbounded
+        reach = rd <= float(theta_d(np.array([th_max]))[0]) * (1.0 + 1e-12)
+        rdr = rd[reach]
+        lo, hi = np.zeros_like(rdr), np.full_like(rdr, th_max)
+        th = np.clip(rdr, 0.0, th_max)
+        for _ in range(iterations):
+            f = theta_d(th) - rdr
+            lo, hi = np.where(f < 0.0, th, lo), np.where(f > 0.0, th, hi)
+            th2 = th * th
+            df = 1.0 + th2 * (3 * k1 + th2 * (5 * k2 + th2 * (7 * k3 + th2 * 9 * k4)))
+            newton = th - f / np.where(df > 0.0, df, 1.0)
+            # theta_d is increasing on [0, theta_max]: keep Newton inside the bracket (bisect
+            # otherwise); once nearly converged, take the last Newton step as it is
+            near = np.abs(f) <= 1e-14 * np.maximum(1.0, rdr)
+            inside = (newton >= lo) & (newton <= hi)
+            th = np.where(inside | near, newton, 0.5 * (lo + hi))
+            if near.all():
+                break
+        ok = np.abs(theta_d(th) - rdr) <= 1e-12 * np.maximum(1.0, rdr)
+        scale = np.where(rdr > 1e-300, np.tan(th) / np.where(rdr > 1e-300, rdr, 1.0), 1.0)
+        xy = np.full_like(target, np.nan)
+        xy[reach] = np.where(ok[:, None], target[reach] * scale[:, None], np.nan)
+        return xy
 
     def unproject(self, uv_px: ArrayLike) -> FloatArray:
         """Unit viewing rays (N, 3) in the camera optical frame through pixels (N, 2)."""
@@ -323,7 +415,11 @@ class Camera:
 
     @cached_property
     def max_view_angle_rad(self) -> float:
-        """Largest angle between the optical axis and the ray through any image border pixel."""
+        """Largest angle between the optical axis and the ray through any image border pixel.
+
+        When border pixels lie beyond what the lens model can reach (past the fold of its
+        polynomial), the widest ray that projects into the image is the one at the fold.
+        """
         w, h = self.width, self.height
         n = 64
         u = np.concatenate(
@@ -333,10 +429,15 @@ class Camera:
             [np.full(n, -0.5), np.full(n, h - 0.5)] + [np.linspace(-0.5, h - 0.5, n)] * 2
         )
         rays = self.unproject(np.stack([u, v], axis=1))
-        rays = rays[np.isfinite(rays).all(axis=1)]
-        if len(rays) == 0:
-            return float(np.pi / 2)
-        return float(np.arccos(np.clip(rays[:, 2].min(), -1.0, 1.0)))
+        reached = np.isfinite(rays).all(axis=1)
+        angle = 0.0
+        if reached.any():
+            angle = float(np.arccos(np.clip(rays[reached, 2].min(), -1.0, 1.0)))
+        if not reached.all():
+            # border pixels beyond the fold of the lens model: the widest ray that still projects
+            # into the image is the one at the fold, max_valid_radius (pi / 2 when unbounded)
+            angle = max(angle, float(np.arctan(self.max_valid_radius)))
+        return angle
 
     def is_close(self, other: Camera, tol: float = 1e-9) -> bool:
         """True when both cameras have the same size, model and (to ``tol``) K and D."""

@@ -245,7 +245,7 @@ def _print_result(result: Any, out: Path) -> None:
     for w in result.warnings:
         con.print(f"  [yellow]![/yellow] {w}")
     t = Table(title="per observation", show_lines=False)
-    for c in ("frame/object", "points", "IoU", "edge rms px", "inside"):
+    for c in ("frame/object", "points", "IoU", "edge rms px", "edge rms / expected", "inside"):
         t.add_column(c)
     for o in result.observations:
         t.add_row(
@@ -253,6 +253,7 @@ def _print_result(result: Any, out: Path) -> None:
             str(o.n_points),
             f"{o.iou:.2f}",
             f"{o.edge_rms_px:.2f}",
+            f"{o.edge_rms_ratio:.2f}",
             f"{100 * o.inside_fraction:.0f}%",
         )
     con.print(t)

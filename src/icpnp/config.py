@@ -65,12 +65,21 @@ class QualityConfig:
 
     min_iou: float = 0.6
     """Smallest acceptable mean footprint-vs-mask IoU."""
-    max_edge_rms_px: float = 4.0
-    """Largest acceptable RMS of the silhouette edge residuals, pixels."""
-    max_sigma_rotation_deg: float = 1.0
+    max_edge_rms_ratio: float = 2.0
+    """Largest acceptable RMS of the silhouette edge residuals, in units of their expected
+    error (lidar sampling gap and mask noise)."""
+    max_init_deviation_deg: float = 100.0
+    """The result may turn this far from the given initial guess or mounting; beyond, it is
+    marked failed (a wrong mounting, or the object's points are not what the camera sees).
+    Not checked with ``--mounting all``."""
+    max_sigma_rotation_deg: float = 0.3
     """Geometry is 'weak' when a rotation axis's standard deviation exceeds this, degrees."""
-    max_sigma_translation_m: float = 0.05
+    max_sigma_translation_m: float = 0.02
     """Geometry is 'weak' when a translation axis's standard deviation exceeds this, metres."""
+    covariance_inflation: float = 1.5
+    """Standard deviations from the Jacobian are multiplied by this: edge errors correlate more
+    than the noise model says (mask noise along the outline, pixel staircases), and over repeated
+    simulated noise the errors came out 1.3-1.9x the model's sigmas (benchmarks/uncertainty.py)."""
     min_points: int = 6
     """Fewest object points an observation needs to be used."""
 

@@ -1,7 +1,8 @@
 """SE(3) helpers on scipy's Rotation and the error metrics of the paper's Table 2.
 
-Transforms are 4x4 homogeneous float64 arrays named ``T_<to>_<from>``: ``p_to = T_to_from @ p_from``.
-Compose by cancelling frames: ``T_cam_world = T_cam_lidar @ T_lidar_world``.
+Transforms are 4x4 homogeneous float64 arrays named ``T_<to>_<from>``:
+``p_to = T_to_from @ p_from``. Compose by cancelling frames:
+``T_cam_world = T_cam_lidar @ T_lidar_world``.
 Quaternions are ``quat_xyzw`` (scipy's order). Roll-pitch-yaw are the extrinsic x-y-z angles of the
 lidar/body convention (x forward, y left, z up): ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
 """
@@ -42,7 +43,7 @@ def transform_points(T_to_from: ArrayLike, points_from: ArrayLike) -> FloatArray
 
 
 def T_from_quat_xyzw(quat_xyzw: ArrayLike, translation: ArrayLike) -> FloatArray:
-    """Transform from a quaternion (x, y, z, w), normalised here, and a translation (3,) in metres."""
+    """Transform from a quaternion (x, y, z, w), normalised here, and a translation (3,), metres."""
     q = np.asarray(quat_xyzw, dtype=float).reshape(4)
     if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
         raise ConfigError(f"quaternion {q.tolist()} is not a valid rotation")
@@ -81,7 +82,7 @@ def left_perturb(T: ArrayLike, delta: ArrayLike) -> FloatArray:
 
 
 def is_rigid(T: ArrayLike, tol: float = 1e-6) -> bool:
-    """True when T is a finite 4x4 rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)."""
+    """True when T is a finite 4x4 rigid transform (orthonormal R, det +1, last row 0 0 0 1)."""
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return False
@@ -94,7 +95,7 @@ def is_rigid(T: ArrayLike, tol: float = 1e-6) -> bool:
 
 
 def orthonormalize_T(T: ArrayLike) -> FloatArray:
-    """Nearest rigid transform (rotation projected onto SO(3) by SVD), for matrices typed by hand."""
+    """Nearest rigid transform (rotation projected onto SO(3) by SVD), for hand-typed matrices."""
     T = np.asarray(T, dtype=float)
     U, _, Vt = np.linalg.svd(T[:3, :3])
     R = U @ Vt
@@ -159,15 +160,19 @@ def pose_error(T_est_cam_lidar: ArrayLike, T_true_cam_lidar: ArrayLike) -> PoseE
 
 
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle of the rotation between two rotation matrices, degrees."""
+    """Angle of the rotation between two rotation matrices, degrees (symmetric in a, b)."""
     R = np.asarray(R_a, dtype=float).T @ np.asarray(R_b, dtype=float)
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    # atan2(sin, cos) keeps full precision near 0 and 180 degrees, where arccos of the trace
+    # loses half the digits (it returns 0 for any angle below ~1e-6 degrees)
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    cos = 0.5 * (np.trace(R) - 1.0)
+    return float(np.degrees(np.arctan2(sin, cos)))
 
 
 def random_T(
     rng: np.random.Generator, max_angle_deg: float = 180.0, max_translation_m: float = 1.0
 ) -> FloatArray:
-    """Random rigid transform: uniform rotation axis, angle <= max_angle_deg, translation in a cube."""
+    """Random rigid transform: uniform axis, angle <= max_angle_deg, translation in a cube."""
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     angle = np.radians(rng.uniform(0.0, max_angle_deg))

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import distance_transform_edt
 
 from icpnp.errors import CalibrationError
 
@@ -65,18 +66,15 @@ class MaskField:
         if m.all():
             raise CalibrationError("mask covers the whole image: no outline to match")
         m8 = m.astype(np.uint8)
-        # distance of outside pixels to the nearest mask pixel, with that pixel's label
-        d_out, labels = cv2.distanceTransformWithLabels(
-            1 - m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE, labelType=cv2.DIST_LABEL_PIXEL
-        )
+        # exact Euclidean distance of outside pixels to the nearest mask pixel, and that pixel
+        # (OpenCV's label output is not exact: ~5% of pixels get a neighbour up to 1 px farther)
+        d_out, idx = distance_transform_edt(~m, return_indices=True)
         d_in = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         sdf = np.where(m, -(d_in - 0.5), d_out - 0.5).astype(np.float32)
         gv, gu = np.gradient(sdf)
         grad = np.stack([gu, gv], axis=-1).astype(np.float32)
         vv, uu = np.nonzero(m)
-        lut = np.zeros((int(labels.max()) + 1, 2), dtype=np.int32)
-        lut[labels[vv, uu]] = np.stack([uu, vv], axis=1)
-        nearest = lut[labels]
+        nearest = np.stack([idx[1], idx[0]], axis=-1).astype(np.int32)
         pixels = np.stack([uu, vv], axis=1).astype(float)
         on_border = np.zeros_like(m)
         on_border[[0, -1], :] = m[[0, -1], :]
@@ -104,9 +102,23 @@ class MaskField:
         return self.nearest_uv[c[:, 1], c[:, 0]].astype(float)
 
     def is_cut(self, uv_px: FloatArray) -> NDArray[np.bool_]:
-        """True where a pixel is at (or beyond) a part of the image border the mask touches."""
+        """True where the mask cannot say whether a pixel is on the object.
+
+        That is within :data:`CUT_MARGIN_PX` of where the mask meets the image border, and
+        anywhere beyond an image side the mask touches (the object may continue out there).
+        """
+        h, w = self.mask.shape
         c = np.rint(self._clamp(uv_px)).astype(np.int64)
-        return self.cut[c[:, 1], c[:, 0]]
+        out = self.cut[c[:, 1], c[:, 0]].copy()
+        m = self.mask
+        with np.errstate(invalid="ignore"):
+            beyond = (
+                ((uv_px[:, 0] < -0.5) & m[:, 0].any())
+                | ((uv_px[:, 0] > w - 0.5) & m[:, -1].any())
+                | ((uv_px[:, 1] < -0.5) & m[0, :].any())
+                | ((uv_px[:, 1] > h - 0.5) & m[-1, :].any())
+            )
+        return out | beyond
 
     def signed_distance(self, uv_px: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Signed distance (N,) to the outline and its gradient (N, 2), bilinear in the tables.

@@ -16,7 +16,8 @@ FloatArray = NDArray[np.float64]
 def frustum_points(
     camera: Camera, depths_m: tuple[float, ...] = (2.0, 4.0, 8.0, 16.0)
 ) -> FloatArray:
-    """Lidar-independent test points: a 16x12 pixel grid back-projected to several depths (cam frame)."""
+    """Lidar-independent test points (N, 3) in the camera frame: a 16x12 grid of pixel centres
+    spanning the image, back-projected to each of ``depths_m`` (along the optical axis)."""
     u = np.linspace(0, camera.width - 1, 16)
     v = np.linspace(0, camera.height - 1, 12)
     uv = np.stack(np.meshgrid(u, v), -1).reshape(-1, 2)
@@ -33,6 +34,7 @@ def mean_reprojection_error_px(
     Only points that project into the image under the truth count; a point the estimate puts
     behind the camera counts as the image diagonal.
     """
+    points_lidar = np.asarray(points_lidar, dtype=float).reshape(-1, 3)
     uv_t, ok_t = camera.project(transform_points(T_true, points_lidar))
     ok_t &= camera.in_image(uv_t)
     if not ok_t.any():

@@ -32,6 +32,8 @@ class ObservationReport:
     """Intersection over union of the projected lidar footprint and the mask."""
     edge_rms_px: float
     """RMS distance of the silhouette edge points to the mask outline, pixels."""
+    edge_rms_ratio: float
+    """The same in units of the expected edge error (sampling gap / sqrt(12) and mask noise)."""
     inside_fraction: float
     """Fraction of the object points that project inside the mask."""
     outside_mean_px: float
@@ -93,15 +95,22 @@ def _extend_with_edges(pts: FloatArray, ue: FloatArray, ve: NDArray[np.bool_]) -
     return np.vstack([ends[0], pts, ends[1]])
 
 
-def observation_report(obs: Observation, camera: Camera, T: FloatArray) -> ObservationReport:
+def observation_report(
+    obs: Observation, camera: Camera, T: FloatArray, mask_sigma_px: float
+) -> ObservationReport:
     """Residuals of one observation under T_cam_lidar."""
     uv, valid = camera.project(transform_points(T, obs.points_lidar))
     inimg = valid & camera.in_image(uv)
     d = obs.field.signed_distance(uv[valid])[0] if valid.any() else np.zeros(0)
     ue, ve = camera.project(transform_points(T, obs.silhouette.points_lidar))
+    ua, va = camera.project(transform_points(T, obs.silhouette.anchor_lidar))
+    ve &= va
     de = obs.field.signed_distance(ue[ve])[0] if ve.any() else np.zeros(0)
+    gap = 2.0 * np.linalg.norm(ue[ve] - ua[ve], axis=1)
+    expected = np.sqrt(gap**2 / 12.0 + mask_sigma_px**2)
     if ve.any():
-        de = de[~obs.field.is_cut(ue[ve])]
+        keep = ~obs.field.is_cut(ue[ve])
+        de, expected = de[keep], expected[keep]
     fp = footprint_mask(obs, camera, T)
     inter = np.logical_and(fp, obs.mask).sum()
     union = np.logical_or(fp, obs.mask).sum()
@@ -113,6 +122,7 @@ def observation_report(obs: Observation, camera: Camera, T: FloatArray) -> Obser
         n_edges=len(obs.silhouette),
         iou=float(inter / union) if union else 0.0,
         edge_rms_px=float(np.sqrt(np.mean(de**2))) if len(de) else float("nan"),
+        edge_rms_ratio=float(np.sqrt(np.mean((de / expected) ** 2))) if len(de) else float("nan"),
         inside_fraction=float((d <= 0).sum() / len(obs.points_lidar)),
         outside_mean_px=float(outside.mean()) if len(outside) else 0.0,
         in_image_fraction=float(inimg.mean()),
@@ -151,6 +161,7 @@ def uncertainty(
     objective: SilhouetteObjective,
     huber_k: float,
     loss: str,
+    inflation: float = 1.0,
 ) -> Uncertainty:
     """Covariance of T_cam_lidar from the default objective at T (any method's result)."""
     objective.set_edge_sigmas(T)
@@ -160,7 +171,7 @@ def uncertainty(
     H = lin.J.T @ (w[:, None] * lin.J)
     dof = max(int(active.sum()) - 6, 1)
     scale2 = float((w * lin.r**2)[active].sum() / dof)
-    cov_left = np.linalg.pinv(H) * max(scale2, 1.0)
+    cov_left = np.linalg.pinv(H) * max(scale2, 1.0) * inflation**2
     R, t = T[:3, :3], T[:3, 3]
     tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
     # left perturbation (w_cam, v_cam) -> rotation in lidar axes and translation error

@@ -154,22 +154,21 @@ def object_beams(
 
 
 def _phase_groups(beams: IntArray, geometry: ScanGeometry) -> dict[int, int]:
-    """Beams -> group id: beams that fire at the same azimuth phase (or unknown) share a group."""
+    """Beams -> group id: beams that fire at (nearly) the same azimuth phase share a group.
+
+    Phases are binned by :data:`SAME_PHASE_COLUMNS` of a column; beams of unknown phase all share
+    group 0 (conservatively: as if they fired together).
+    """
     step = geometry.azimuth_step_rad
     ph = geometry.phase_rad
     out: dict[int, int] = {}
-    known = [(float(ph[b]) / step, int(b)) for b in beams if b < len(ph) and np.isfinite(ph[b])]
+    n_bins = max(int(round(1.0 / SAME_PHASE_COLUMNS)), 1)
     for b in beams:
-        out[int(b)] = 0  # unknown phase: conservatively the same group
-    known.sort()
-    gid = 1
-    for k, (frac, b) in enumerate(known):
-        if k > 0 and frac - known[k - 1][0] > SAME_PHASE_COLUMNS:
-            gid += 1
-        out[b] = gid
-    if len(known) > 1 and (known[0][0] + 1.0 - known[-1][0]) <= SAME_PHASE_COLUMNS:
-        last = out[known[-1][1]]
-        out = {b: (1 if g == last else g) for b, g in out.items()}  # phases wrap around
+        b = int(b)
+        if b < len(ph) and np.isfinite(ph[b]):
+            out[b] = 1 + int(np.floor((ph[b] / step) % 1.0 * n_bins)) % n_bins
+        else:
+            out[b] = 0
     return out
 
 

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
 from icpnp.errors import DatasetError
@@ -32,6 +33,12 @@ READERS: dict[str, Reader] = {
         looks_like_folder_layout,
         read_folder,
         "camera.yaml + lidar/ + masks/ (+ images/, objects/): the icpnp layout",
+    ),
+    "calibanything": Reader(
+        "calibanything",
+        looks_like_calibanything,
+        read_calibanything,
+        "one CalibAnything frame folder: calib.txt (K, D, T) + calib.pcd + calib.jpg|png + masks/",
     ),
 }
 """Registered formats, by the name ``--format`` accepts."""
@@ -58,6 +65,8 @@ def load_dataset(path: str | os.PathLike[str], format: str | None = None) -> Dat
     for reader in READERS.values():
         if reader.detect(p):
             return reader.read(p)
+    if p.is_dir() and any((p / n).exists() for n in ("camera.yaml", "lidar", "masks")):
+        return read_folder(p)  # an incomplete icpnp layout: let the reader name what is missing
     raise DatasetError(
         f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and masks/ folders)"
     )

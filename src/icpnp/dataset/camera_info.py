@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from icpnp.camera import Camera
+from icpnp.dataset.files import atomic_write_text
 from icpnp.errors import ConfigError, DatasetError
 
 
@@ -63,7 +64,7 @@ def camera_from_dict(doc: dict[str, Any], path: Path) -> Camera:
             K,
             str(model),
             tuple(float(x) for x in D),
-            name=str(doc.get("camera_name", "camera")),
+            name=str(doc.get("camera_name") or "camera"),
         )
     except ConfigError as err:
         raise DatasetError(f"{path}: {err}") from err
@@ -80,6 +81,8 @@ def read_camera_info(path: str | os.PathLike[str]) -> Camera:
         doc = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from err
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
     return camera_from_dict(doc, path)
 
 
@@ -111,7 +114,11 @@ def camera_to_dict(camera: Camera) -> dict[str, Any]:
 
 
 def write_camera_info(path: str | os.PathLike[str], camera: Camera) -> None:
-    """Write a ROS camera_info YAML file."""
-    Path(path).write_text(
-        yaml.safe_dump(camera_to_dict(camera), sort_keys=False, default_flow_style=None)
+    """Write a ROS camera_info YAML file (atomically).
+
+    ROS has no "none" model: a distortion-free camera is written as plumb_bob with zero
+    coefficients, which projects identically.
+    """
+    atomic_write_text(
+        path, yaml.safe_dump(camera_to_dict(camera), sort_keys=False, default_flow_style=None)
     )

@@ -1,7 +1,8 @@
 """The extrinsic YAML file: input of ``--init``, output of ``calibrate``.
 
 Schema (reading needs only ``T_cam_lidar``, or ``translation`` + ``quaternion_xyzw``, or
-``T_lidar_cam``; writing fills every field)::
+``T_lidar_cam``, or ``camera_in_lidar``; when several are given they must agree to 1e-4; writing
+fills every field, at full float64 precision)::
 
     T_cam_lidar:             # 4x4 rows: p_cam = T_cam_lidar * p_lidar
       - [r00, r01, r02, tx]
@@ -26,7 +27,7 @@ import numpy as np
 import yaml
 
 from icpnp.dataset.files import atomic_write_text
-from icpnp.errors import DatasetError
+from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import (
     T_from_quat_xyzw,
     invert_T,
@@ -58,30 +59,64 @@ def _as_T(value: Any, key: str, path: Path) -> np.ndarray:
     return orthonormalize_T(T)
 
 
+def _as_pose(quat_xyzw: Any, translation: Any, key: str, path: Path) -> np.ndarray:
+    """T from a quaternion (x, y, z, w) and a translation (3,), both finite."""
+    try:
+        q = np.asarray(quat_xyzw, dtype=float).reshape(4)
+        t = np.asarray(translation, dtype=float).reshape(3)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(
+            f"{path}: '{key}' needs a translation of 3 numbers and a quaternion_xyzw of 4"
+        ) from err
+    if not np.all(np.isfinite(t)):
+        raise DatasetError(f"{path}: the translation of '{key}' is not finite: {t.tolist()}")
+    try:
+        return T_from_quat_xyzw(q, t)
+    except ConfigError as err:
+        raise DatasetError(f"{path}: '{key}': {err}") from err
+
+
+def _representations(doc: dict[str, Any], path: Path) -> list[tuple[str, np.ndarray]]:
+    """Every T_cam_lidar the mapping spells out, in order of precedence."""
+    found: list[tuple[str, np.ndarray]] = []
+    if "T_cam_lidar" in doc:
+        found.append(("T_cam_lidar", _as_T(doc["T_cam_lidar"], "T_cam_lidar", path)))
+    if "T_lidar_cam" in doc:
+        found.append(("T_lidar_cam", invert_T(_as_T(doc["T_lidar_cam"], "T_lidar_cam", path))))
+    if "translation" in doc and "quaternion_xyzw" in doc:
+        key = "translation + quaternion_xyzw"
+        found.append((key, _as_pose(doc["quaternion_xyzw"], doc["translation"], key, path)))
+    pose = doc.get("camera_in_lidar")
+    if isinstance(pose, dict) and "position_m" in pose and "quaternion_xyzw" in pose:
+        key = "camera_in_lidar"
+        T_lidar_cam = _as_pose(pose["quaternion_xyzw"], pose["position_m"], key, path)
+        found.append((key, invert_T(T_lidar_cam)))
+    return found
+
+
 def extrinsic_from_dict(doc: Any, path: Path) -> np.ndarray:
-    """T_cam_lidar (4, 4) from a parsed extrinsic mapping (see the module docstring)."""
+    """T_cam_lidar (4, 4) from a parsed extrinsic mapping (see the module docstring).
+
+    Any of the representations may be given; when several are, they must agree (a file edited
+    in one place only is rejected rather than read half-changed).
+    """
     if not isinstance(doc, dict):
         raise DatasetError(f"{path}: not an extrinsic YAML mapping")
-    T = None
-    if "T_cam_lidar" in doc:
-        T = _as_T(doc["T_cam_lidar"], "T_cam_lidar", path)
-    elif "T_lidar_cam" in doc:
-        T = invert_T(_as_T(doc["T_lidar_cam"], "T_lidar_cam", path))
-    if "translation" in doc and "quaternion_xyzw" in doc:
-        try:
-            Tq = T_from_quat_xyzw(doc["quaternion_xyzw"], doc["translation"])
-        except (ValueError, TypeError) as err:
-            raise DatasetError(f"{path}: invalid translation / quaternion_xyzw ({err})") from err
-        if T is None:
-            T = Tq
-        elif not np.allclose(T, Tq, atol=1e-4):
-            raise DatasetError(
-                f"{path}: T_cam_lidar and translation/quaternion_xyzw disagree; keep one of them"
-            )
-    if T is None:
+    found = _representations(doc, path)
+    if not found:
         raise DatasetError(
-            f"{path}: no T_cam_lidar (or translation + quaternion_xyzw) in the extrinsic file"
+            f"{path}: no T_cam_lidar (or translation + quaternion_xyzw, or T_lidar_cam) "
+            "in the extrinsic file"
         )
+    key, T = found[0]
+    for other, T_other in found[1:]:
+        if not np.allclose(T, T_other, atol=1e-4):
+            raise DatasetError(f"{path}: {key} and {other} disagree; keep one of them")
+    if "translation" in doc and "quaternion_xyzw" not in doc:
+        # a lone translation next to a matrix must still be the matrix's translation
+        t = _as_pose([0.0, 0.0, 0.0, 1.0], doc["translation"], "translation", path)[:3, 3]
+        if not np.allclose(t, T[:3, 3], atol=1e-4):
+            raise DatasetError(f"{path}: {key} and translation disagree; keep one of them")
     return T
 
 
@@ -94,29 +129,44 @@ def read_extrinsic(path: str | os.PathLike[str]) -> np.ndarray:
         doc = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from err
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
     return extrinsic_from_dict(doc, path)
 
 
+def _floats(values: np.ndarray) -> list[float]:
+    # full precision (YAML writes the shortest repr that reads back to the same double): a
+    # rounded file would not read back to the transform that was written
+    return [float(v) for v in values]
+
+
 def _rows(T: np.ndarray) -> list[list[float]]:
-    return [[float(f"{v:.12g}") for v in row] for row in T]
+    return [_floats(row) for row in T]
 
 
 def extrinsic_to_dict(
     T_cam_lidar: np.ndarray, extra: dict[str, Any] | None = None
 ) -> dict[str, Any]:
-    """Every field of the schema for T_cam_lidar, plus ``extra`` keys (appended)."""
+    """Every field of the schema for T_cam_lidar, plus ``extra`` keys (appended).
+
+    Raises:
+        ValueError: an ``extra`` key would replace one of the schema's fields.
+    """
     T = np.asarray(T_cam_lidar, dtype=float)
     T_lidar_cam = invert_T(T)
     doc: dict[str, Any] = {
         "T_cam_lidar": _rows(T),
-        "translation": [float(f"{v:.12g}") for v in T[:3, 3]],
-        "quaternion_xyzw": [float(f"{v:.12g}") for v in quat_xyzw_from_T(T)],
+        "translation": _floats(T[:3, 3]),
+        "quaternion_xyzw": _floats(quat_xyzw_from_T(T)),
         "T_lidar_cam": _rows(T_lidar_cam),
         "camera_in_lidar": {
-            "position_m": [float(f"{v:.12g}") for v in T_lidar_cam[:3, 3]],
-            "quaternion_xyzw": [float(f"{v:.12g}") for v in quat_xyzw_from_T(T_lidar_cam)],
+            "position_m": _floats(T_lidar_cam[:3, 3]),
+            "quaternion_xyzw": _floats(quat_xyzw_from_T(T_lidar_cam)),
         },
     }
+    clash = sorted(set(doc) & set(extra or {}))
+    if clash:
+        raise ValueError(f"extra keys {clash} would overwrite fields of the extrinsic schema")
     doc.update(extra or {})
     return doc
 
@@ -132,5 +182,15 @@ def dump_extrinsic(T_cam_lidar: np.ndarray, extra: dict[str, Any] | None = None)
 def write_extrinsic(
     path: str | os.PathLike[str], T_cam_lidar: np.ndarray, extra: dict[str, Any] | None = None
 ) -> None:
-    """Write the extrinsic YAML file (atomically)."""
-    atomic_write_text(path, dump_extrinsic(T_cam_lidar, extra))
+    """Write the extrinsic YAML file (atomically: a failure leaves any previous file intact).
+
+    Raises:
+        DatasetError: T_cam_lidar is not a finite rigid 4x4 transform (it could not be read back).
+    """
+    T = np.asarray(T_cam_lidar, dtype=float)
+    if not is_rigid(T):
+        raise DatasetError(
+            f"{path}: refusing to write a T_cam_lidar that is not a finite rigid "
+            f"transform: {T.tolist()}"
+        )
+    atomic_write_text(path, dump_extrinsic(T, extra))

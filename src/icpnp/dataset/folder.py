@@ -58,7 +58,10 @@ def read_mask(path: Path, camera: Camera) -> NDArray[np.bool_]:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DatasetError(f"{path}: cannot read the mask image (missing, corrupt or not an image)")
-    mask = img.any(axis=2) if img.ndim == 3 else img != 0
+    if img.ndim == 3 and img.shape[2] == 4 and not img[:, :, :3].any():
+        mask = img[:, :, 3] != 0  # an alpha-only mask
+    else:
+        mask = img[:, :, :3].any(axis=2) if img.ndim == 3 else img != 0
     if mask.shape != (camera.height, camera.width):
         raise DatasetError(
             f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but camera.yaml says "
@@ -87,15 +90,13 @@ def read_image(path: Path, camera: Camera) -> NDArray[np.uint8]:
 def _masks_of(
     root: Path, stem: str, camera: Camera
 ) -> tuple[dict[str, NDArray[np.bool_]], dict[str, Path]]:
-    single = [root / "masks" / f"{stem}{s}" for s in IMAGE_SUFFIXES]
-    single = [p for p in single if p.is_file()]
+    # the same (case-insensitive) suffix match that found the frame's masks in read_folder
+    single = _by_stem(root / "masks", IMAGE_SUFFIXES).get(stem)
     folder = root / "masks" / stem
-    if single and folder.is_dir():
-        raise DatasetError(
-            f"{folder}: both {single[0].name} and a folder of masks for frame '{stem}'"
-        )
-    if single:
-        return {SINGLE_OBJECT: read_mask(single[0], camera)}, {f"mask:{SINGLE_OBJECT}": single[0]}
+    if single is not None and folder.is_dir():
+        raise DatasetError(f"{folder}: both {single.name} and a folder of masks for frame '{stem}'")
+    if single is not None:
+        return {SINGLE_OBJECT: read_mask(single, camera)}, {f"mask:{SINGLE_OBJECT}": single}
     masks, sources = {}, {}
     for name, p in _by_stem(folder, IMAGE_SUFFIXES).items():
         masks[name] = read_mask(p, camera)

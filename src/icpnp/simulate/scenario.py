@@ -352,27 +352,31 @@ def _object_poses(
     d0, d1 = config.depth_range_m
     n, m = config.n_frames, len(names)
     poses: dict[str, list[FloatArray]] = {name: [] for name in names}
+    # targets are placed ahead of the camera: turn the layout by the camera's yaw on the robot
+    T_view = make_T(R_from_rpy_deg([0.0, 0.0, config.camera_rpy_deg[2]]), np.zeros(3))
+    tan = np.tan(half_fov) * lateral_frac
     for j, name in enumerate(names):
         if config.path == "across":
             # the paper: the target drives across the view at 3-4 m; frames are taken as it
             # crosses, from about 0.6 m left of the optical axis to 0.6 m right of it
             depth = rng.uniform(d0, d1, n)
             y_m = np.linspace(0.6, -0.6, n) + rng.uniform(-0.1, 0.1, n) if n > 1 else [0.0]
-            side = [y / (2.0 * x * np.tan(half_fov) * lateral_frac) for x, y in zip(depth, y_m)]
+            side = np.asarray([y / (x * tan) for x, y in zip(depth, y_m, strict=True)])
+        elif m == 1:
+            depth = rng.permutation(np.linspace(d0, d1, n) if n > 1 else [(d0 + d1) / 2])
+            side = np.resize([1.1, -0.9, 0.2, -0.2, 0.7, -0.6], n) + rng.uniform(-0.15, 0.15, n)
         else:
-            depth = np.linspace(d0, d1, n) if n > 1 else [np.mean([d0, d1])]
-            depth = rng.permutation(depth) if m == 1 else depth
-            side = np.resize([0.55, -0.45, 0.1, -0.1, 0.35, -0.3], n)
-            side = side * (1 if j % 2 == 0 else -1) + rng.uniform(-0.08, 0.08, n)
+            # several objects per frame: spread across the view, left to right, near to far
+            depth = np.full(n, d0 + (d1 - d0) * j / (m - 1)) + rng.uniform(-0.2, 0.2, n)
+            side = np.full(n, 1.0 - 2.0 * (j + 0.5) / m) + rng.uniform(-0.1, 0.1, n)
         for k in range(n):
-            x = depth[k] + (0.6 * j if m > 1 else 0.0)
-            y = side[k] * 2.0 * x * np.tan(half_fov) * lateral_frac
-            if m > 1:
-                y += (j - (m - 1) / 2) * 0.9 * x * np.tan(half_fov) * lateral_frac
+            x, y = float(depth[k]), float(side[k] * depth[k] * tan)
             yaw = (
                 -90.0 + rng.uniform(-25, 25) if config.path == "across" else rng.uniform(-180, 180)
             )
-            T_lidar_obj = make_T(R_from_rpy_deg([0, 0, yaw]), [x, y, -config.lidar_height_m])
+            T_lidar_obj = T_view @ make_T(
+                R_from_rpy_deg([0, 0, yaw]), [x, y, -config.lidar_height_m]
+            )
             if config.object_static and k > 0:
                 poses[name].append(poses[name][0])
                 continue

@@ -156,6 +156,8 @@ def render(
     grey = albedo * (0.35 + 0.65 * lambert) * (0.6 + 0.8 * tex)
     sky = 0.75 + 0.2 * np.clip(-dirs[:, 2], -1, 1)
     grey = np.where(hits.primitive >= 0, grey, sky)
+    # pixels without a viewing ray (a fisheye's corners beyond its field of view) stay black
+    grey = np.where(np.isfinite(dirs).all(axis=1), grey, 0.0)
     tint = np.array([0.9, 1.0, 1.05])
     img = np.clip(255 * grey[:, None] * tint + rng.normal(0, 2.0, (len(grey), 1)), 0, 255)
     return CameraView(

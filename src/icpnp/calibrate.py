@@ -14,6 +14,7 @@ import logging
 import time
 from collections.abc import Sequence
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +36,9 @@ from icpnp.paper import closest_cost, solve_closest
 from icpnp.quality import geometry_warnings, observation_report, uncertainty
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
+
+if TYPE_CHECKING:
+    from icpnp.objects import Extraction
 
 log = logging.getLogger(__name__)
 
@@ -70,49 +74,101 @@ def calibrate(
     """
     cfg = config or CalibrationConfig()
     t0 = time.perf_counter()
-    observations = dataset_observations(dataset, T_init, mounting, cfg)
+    extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
+    observations = dataset_observations(dataset, cfg, extraction)
     t_obs = time.perf_counter() - t0
     result = solve(
         observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
     )
-    result.timings_s = {"observations": t_obs, **result.timings_s}
+    timings = {"observations": t_obs, **result.timings_s}
+    if extraction is not None and cfg.extraction.refine:
+        t0 = time.perf_counter()
+        result = _refine(dataset, extraction, result, method, cfg)
+        timings["refine"] = time.perf_counter() - t0
+    result.timings_s = timings
+    if extraction is not None:
+        result.extraction = extraction.summary()
+        result.object_indices = dict(extraction.indices)
+        result.warnings = list(extraction.warnings) + result.warnings
     return result
 
 
-def dataset_observations(
+def _edge_ratio(result: CalibrationResult) -> float:
+    r = np.nanmedian([o.edge_rms_ratio for o in result.observations])
+    return float(r) if np.isfinite(r) else np.inf
+
+
+def _refine(
+    dataset: Dataset, extraction: Extraction, result: CalibrationResult, method: str,
+    cfg: CalibrationConfig,
+) -> CalibrationResult:
+    """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
+    object (a cluster that merged two cars is cut to the masked one); solve again from there.
+    A first round keeps a wide margin when the first result is poor, a second a tight one.
+    A round is kept only when it fits the masks better."""
+    from icpnp.objects import refine_with_extrinsic
+
+    rms_px = np.nanmedian([o.edge_rms_px for o in result.observations])
+    margins = [cfg.extraction.refine_margin_px]
+    if not result.quality_ok and np.isfinite(rms_px):
+        margins.insert(0, float(np.clip(3.0 * rms_px, 6.0, 40.0)))
+    base = {k: v.copy() for k, v in extraction.indices.items()}
+    for margin in margins:
+        saved = (dict(extraction.indices), dict(extraction.clouds))
+        extraction.indices = dict(base)  # always re-select from the original clusters
+        extraction.clouds = {k: c for k, c in saved[1].items()}
+        if not refine_with_extrinsic(extraction, dataset, result.T_cam_lidar, cfg.extraction,
+                                     margin_px=margin):
+            extraction.indices, extraction.clouds = saved
+            continue
+        try:
+            refined = solve(dataset_observations(dataset, cfg, extraction), dataset.camera,
+                            result.T_cam_lidar, method, start="given", config=cfg)
+        except CalibrationError:
+            extraction.indices, extraction.clouds = saved
+            continue
+        if (refined.quality_ok, -_edge_ratio(refined)) >= (result.quality_ok, -_edge_ratio(result)):
+            refined.T_init, refined.start = result.T_init, result.start
+            result = refined
+        else:
+            extraction.indices, extraction.clouds = saved
+    return result
+
+
+def _extract_if_needed(
     dataset: Dataset, T_init: FloatArray | None, mounting: str | None, cfg: CalibrationConfig
+) -> Extraction | None:
+    if not any(set(f.masks) - set(f.object_clouds) for f in dataset.frames):
+        return None
+    from icpnp.objects import extract_objects
+
+    extraction = extract_objects(dataset, T_init, mounting, cfg)
+    for w in extraction.warnings:
+        log.warning("%s", w)
+    return extraction
+
+
+def dataset_observations(
+    dataset: Dataset, cfg: CalibrationConfig, extraction: Extraction | None = None
 ) -> list[Observation]:
     """One observation per (frame, object mask), with the object's lidar points.
 
-    Uses ``frame.object_clouds`` when the dataset supplies them, and the object extraction of
-    :mod:`icpnp.objects` otherwise.
+    Uses ``frame.object_clouds`` when the dataset supplies them, else the extraction's points;
+    observations without points are skipped (the extraction says why).
     """
     obs: list[Observation] = []
-    need_extraction = [f for f in dataset.frames if set(f.masks) - set(f.object_clouds)]
-    extracted: dict[tuple[str, str], object] = {}
-    if need_extraction:
-        from icpnp.objects import extract_objects
-
-        extracted = extract_objects(dataset, T_init, mounting, cfg)  # type: ignore[assignment]
     for f in dataset.frames:
         geometry = ScanGeometry.from_cloud(f.cloud)
         for name, mask in f.masks.items():
-            cloud = f.object_clouds.get(name) or extracted.get((f.stem, name))
+            cloud = f.object_clouds.get(name)
+            if cloud is None and extraction is not None:
+                cloud = extraction.clouds.get((f.stem, name))
             if cloud is None:
-                log.warning(
-                    "frame %s, object %s: no object points found; observation dropped", f.stem, name
-                )
                 continue
             obs.append(
                 make_observation(
-                    f.stem,
-                    name,
-                    cloud.points,
-                    mask,
-                    dataset.camera,
-                    geometry,  # type: ignore[attr-defined]
-                    ring=cloud.field("ring"),  # type: ignore[attr-defined]
-                    bottom_edges=cfg.solver.bottom_edges,
+                    f.stem, name, cloud.points, mask, dataset.camera, geometry,
+                    ring=cloud.field("ring"), bottom_edges=cfg.solver.bottom_edges,
                     min_points=cfg.quality.min_points,
                 )
             )

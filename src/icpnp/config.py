@@ -109,6 +109,8 @@ class ExtractionConfig:
     """Neighbouring returns belong to one cluster when their ranges differ by less than this..."""
     cluster_gap_per_m: float = 0.04
     """...plus this fraction of their range."""
+    fragment_gap_m: float = 0.4
+    """A cluster at most a quarter the size of a bigger one within this distance joins it."""
     min_cluster_points: int = 12
     """Smallest cluster considered as an object."""
     max_cluster_size_m: float = 15.0
@@ -117,6 +119,11 @@ class ExtractionConfig:
     """A point counts as moved when no point of another scan lies within this distance."""
     max_solid_angle_ratio: float = 3.0
     """A cluster can be a mask's object when their solid angles differ by at most this factor."""
+    refine: bool = True
+    """After a calibration that passes its quality check, re-select each object's points as those
+    projecting into its mask (at the object's depth), and solve again from there."""
+    refine_margin_px: float = 2.0
+    """Mask dilation (for the object's own cluster) and erosion (for other points) when refining."""
     max_bearing_misfit_deg: float = 6.0
     """An association is accepted when every object's bearing fits the common rotation this well."""
 

@@ -47,6 +47,10 @@ class CalibrationResult:
     quality_ok: bool = True
     quality_reasons: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
+    extraction: dict[str, Any] = field(default_factory=dict)
+    """Summary of the object extraction (when the points came from whole scans)."""
+    object_indices: dict[tuple[str, str], NDArray[np.int64]] = field(default_factory=dict)
+    """(frame, object) -> indices of the object's points in the frame's scan (extraction only)."""
 
     @property
     def mean_iou(self) -> float:
@@ -84,4 +88,5 @@ class CalibrationResult:
             "warnings": self.warnings,
             "quality": {"ok": self.quality_ok, "reasons": self.quality_reasons},
             "timings_s": self.timings_s,
+            "extraction": self.extraction,
         }

@@ -21,7 +21,7 @@ from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import invert_T, make_T, transform_points
 from icpnp.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask, mounting_rotation
 from icpnp.objects.associate import Association, Candidate, MaskSummary, associate
-from icpnp.objects.segment import Ground, cluster, in_view, regrow, remove_ground
+from icpnp.objects.segment import Ground, cluster, in_view, merge_fragments, regrow, remove_ground
 from icpnp.registration import Registration, register
 from icpnp.silhouette import ScanGeometry
 
@@ -69,11 +69,20 @@ class Extraction:
     association: Association | None
     object_motion: dict[str, list[dict[str, object]]] = field(default_factory=dict)
     observer_static: bool | None = None
+    refined: bool = False
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
-    def get(self, key: tuple[str, str]) -> PointCloud | None:
-        return self.clouds.get(key)
+    def summary(self) -> dict[str, object]:
+        """Plain-Python summary for report.json."""
+        return {
+            "points": {f"{s}/{n}": int(len(i)) for (s, n), i in self.indices.items()},
+            "dropped": {f"{s}/{n}": r for (s, n), r in self.dropped.items()},
+            "observer_static": self.observer_static,
+            "object_motion": self.object_motion,
+            "refined": self.refined,
+            "timings_s": self.timings_s,
+        }
 
 
 def _guesses(T_init: FloatArray | None, mounting: str | None) -> list[FloatArray]:
@@ -96,6 +105,7 @@ def segment_frame(
     in_range = (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
     ground = remove_ground(pts, cfg, rng, candidates=in_range)
     labels = cluster(pts, view & ~ground.mask, geometry, frame.cloud.field("ring"), cfg)
+    labels = merge_fragments(pts, labels, cfg.fragment_gap_m, 0.25)
     labels = regrow(pts, labels, ground, view, cfg)
     return FrameSegmentation(frame.stem, view, ground, labels, _candidates(frame.stem, pts, labels, geometry, cfg), geometry)
 
@@ -104,8 +114,10 @@ def _candidates(
     stem: str, pts: FloatArray, labels: NDArray[np.int64], geometry: ScanGeometry, cfg: ExtractionConfig
 ) -> list[Candidate]:
     el = geometry.elevations_rad
-    d_el = float(np.median(np.diff(el))) if len(el) > 1 else np.radians(0.4)
-    sample_sr = geometry.azimuth_step_rad * d_el
+    if len(el) > 1:  # each return stands for one column by its beam's local spacing
+        gaps = np.gradient(el)
+    else:
+        el, gaps = np.zeros(1), np.full(1, np.radians(0.4))
     out = []
     valid = labels >= 0
     if not valid.any():
@@ -122,7 +134,15 @@ def _candidates(
         if extent > cfg.max_cluster_size_m:
             continue
         c = p.mean(axis=0)
-        out.append(Candidate(stem, int(lab), idx, c, c / np.linalg.norm(c), float(n * sample_sr), extent))
+        e = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
+        beam = np.clip(np.searchsorted(el, e), 0, len(el) - 1)
+        prev = np.clip(beam - 1, 0, len(el) - 1)
+        beam = np.where(np.abs(el[prev] - e) < np.abs(el[beam] - e), prev, beam)
+        solid = float((geometry.azimuth_step_rad * gaps[beam] * np.cos(e)).sum())
+        sub = p[:: max(len(p) // 200, 1)]
+        dirs = sub / np.linalg.norm(sub, axis=1, keepdims=True)
+        out.append(Candidate(stem, int(lab), idx, c, c / np.linalg.norm(c), solid, extent,
+                             directions=dirs))
     return out
 
 
@@ -133,6 +153,20 @@ def mask_solid_angle(mask: NDArray[np.bool_], camera: Camera) -> float:
     rays = camera.unproject(np.stack([u[::step], v[::step]], 1).astype(float))
     cos = rays[np.isfinite(rays).all(axis=1), 2]
     return float(len(u) * np.mean(cos**3) / (camera.fx * camera.fy)) if len(cos) else 0.0
+
+
+def mask_summary(frame: str, name: str, mask: NDArray[np.bool_], camera: Camera) -> MaskSummary:
+    """Direction, solid angle and border contact of a mask (for association)."""
+    b = mask_bearing_of_mask(mask, camera)
+    omega = mask_solid_angle(mask, camera)
+    cut = bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+    radius = float(np.degrees(np.sqrt(omega / np.pi)))
+    v, u = np.nonzero(mask)
+    step = max(len(u) // 3000, 1)
+    xy = camera.undistort(np.stack([u[::step], v[::step]], 1).astype(float))
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    extent = (float(np.ptp(xy[:, 0])), float(np.ptp(xy[:, 1]))) if len(xy) > 2 else None
+    return MaskSummary(frame, name, b, omega, cut, radius, extent)
 
 
 def extract_objects(
@@ -159,8 +193,7 @@ def extract_objects(
         for name, m in f.masks.items():
             if name in f.object_clouds:
                 continue
-            masks.append(MaskSummary(f.stem, name, mask_bearing_of_mask(m, dataset.camera),
-                                     mask_solid_angle(m, dataset.camera)))
+            masks.append(mask_summary(f.stem, name, m, dataset.camera))
             keys.append((f.stem, name))
     rotations = [G[:3, :3] for G in guesses]
     assoc = associate(
@@ -255,3 +288,64 @@ def _object_motion(ext: Extraction, keys: list[tuple[str, str]]) -> dict[str, li
                 "method": reg.method, "trusted": reg.ok, "inlier_fraction": reg.inlier_fraction,
             })
     return out
+
+
+def refine_with_extrinsic(
+    ext: Extraction, dataset: Dataset, T_cam_lidar: FloatArray, cfg: ExtractionConfig,
+    margin_px: float | None = None,
+) -> int:
+    """Re-select each object's points with a calibration: its cluster's points that project into
+    the (slightly dilated) mask, plus other non-ground points that project well inside it at the
+    object's depth (fragments, wheels). Updates ``ext`` in place; returns how many points changed.
+    """
+    import cv2
+
+    camera = dataset.camera
+    frames = {f.stem: f for f in dataset.frames}
+    k = int(np.ceil(cfg.refine_margin_px if margin_px is None else margin_px))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    changed = 0
+    for key, idx in list(ext.indices.items()):
+        f, seg = frames[key[0]], ext.segmentation[key[0]]
+        m8 = f.masks[key[1]].astype(np.uint8)
+        dil, ero = cv2.dilate(m8, kernel).astype(bool), cv2.erode(m8, kernel).astype(bool)
+        uv, ok = camera.project(transform_points(T_cam_lidar, f.cloud.points))
+        ok &= camera.in_image(uv)
+        px = np.zeros((len(uv), 2), np.int64)
+        px[ok] = np.rint(uv[ok]).astype(np.int64)
+        in_dil = ok & dil[px[:, 1], px[:, 0]]
+        in_ero = ok & ero[px[:, 1], px[:, 0]]
+        own = idx[in_dil[idx]]
+        if len(own) < cfg.min_cluster_points:
+            continue
+        r = np.linalg.norm(f.cloud.points, axis=1)
+        lo, hi = np.percentile(r[own], [5, 95])
+        others = np.nonzero(in_ero & (seg.labels >= 0) & (r >= lo - 0.5) & (r <= hi + 0.5))[0]
+        new = _visible(np.union1d(own, others), transform_points(T_cam_lidar, f.cloud.points), uv)
+        delta = len(np.setxor1d(new, idx))
+        if delta:
+            changed += delta
+            ext.indices[key] = new
+            ext.clouds[key] = f.cloud.select(new)
+    ext.refined = changed > 0
+    return changed
+
+
+def _visible(idx: NDArray[np.int64], points_cam: FloatArray, uv: FloatArray, cell_px: int = 4) -> NDArray[np.int64]:
+    """Drop points the camera cannot see: farther along its rays than the nearest points that
+    project near them (something behind the object that the offset lidar saw past its edge)."""
+    if len(idx) == 0:
+        return idx
+    z = points_cam[idx, 2]
+    cells = np.floor(uv[idx] / cell_px).astype(np.int64)
+    cells -= cells.min(axis=0)
+    h, w = cells[:, 1].max() + 1, cells[:, 0].max() + 1
+    zbuf = np.full((h + 2, w + 2), np.inf)
+    np.minimum.at(zbuf, (cells[:, 1] + 1, cells[:, 0] + 1), z)
+    near = zbuf.copy()  # nearest depth in the 3x3 neighbourhood of each cell
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            near[1:-1, 1:-1] = np.minimum(near[1:-1, 1:-1], zbuf[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx])
+    ref = near[cells[:, 1] + 1, cells[:, 0] + 1]
+    keep = z <= ref + np.maximum(0.8, 0.08 * ref)
+    return idx[keep]

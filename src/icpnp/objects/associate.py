@@ -43,16 +43,27 @@ class Candidate:
     solid_angle_sr: float
     extent_m: float
     moved_fraction: float = 0.0
+    directions: FloatArray | None = None
+    """(K, 3) unit directions of a subsample of its points (for the shape check)."""
 
 
 @dataclass
 class MaskSummary:
-    """What association needs of a mask: its frame, name, mean ray and solid angle."""
+    """What association needs of a mask: its frame, name, mean ray and solid angle.
+
+    ``cut``: the mask touches the image border, so the camera sees only part of the object:
+    the lidar may see more of it (a larger solid angle) and the bearings differ by up to
+    ``radius_deg`` (the mask's angular radius).
+    """
 
     frame: str
     name: str
     bearing: FloatArray
     solid_angle_sr: float
+    cut: bool = False
+    radius_deg: float = 0.0
+    extent_xy: tuple[float, float] | None = None
+    """Width and height of the mask in undistorted normalised image coordinates."""
 
 
 @dataclass
@@ -72,9 +83,16 @@ def _angle_deg(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def _unary(c: Candidate, m: MaskSummary, max_ratio: float) -> float:
     ratio = c.solid_angle_sr / max(m.solid_angle_sr, 1e-12)
-    if not 1.0 / max_ratio <= ratio <= max_ratio:
+    upper = max_ratio * (4.0 if m.cut else 1.0)
+    if not 1.0 / max_ratio <= ratio <= upper:
         return np.inf
-    return float(abs(np.log(ratio))) - 0.5 * c.moved_fraction
+    size = -np.log(ratio) if m.cut and ratio > 1 else abs(np.log(ratio))
+    return float(max(size, 0.0)) - 0.5 * c.moved_fraction
+
+
+def _sigma_deg(m: MaskSummary) -> float:
+    """Bearing tolerance: a cut mask's centre is not the object's centre."""
+    return BEARING_SIGMA_DEG + (m.radius_deg if m.cut else 0.0)
 
 
 def _prior(R: FloatArray, guesses: list[FloatArray], max_deg: float) -> float:
@@ -94,7 +112,7 @@ def associate(
     max_ratio: float,
     max_misfit_deg: float,
     guess_margin_deg: float,
-    keep: int = 6,
+    keep: int = 40,
 ) -> Association:
     """Pick one candidate per mask (or none), see the module docstring."""
     pools: list[list[tuple[float, Candidate]]] = []
@@ -110,7 +128,8 @@ def associate(
     cam_b = np.array([m.bearing for m in masks])
     if len(usable) == 1 or _spread_deg(cam_b[usable]) < 3.0:
         return _single(masks, pools, usable, guesses, guess_margin_deg, notes)
-    i0, i1 = _farthest_pair(cam_b, usable)
+    whole = [i for i in usable if not masks[i].cut]
+    i0, i1 = _farthest_pair(cam_b, whole if len(whole) >= 2 else usable)
     best: Association | None = None
     for (u0, c0), (u1, c1) in itertools.product(pools[i0], pools[i1]):
         if c0 is c1:
@@ -122,7 +141,7 @@ def associate(
             if i in (i0, i1):
                 continue
             taken = {id(c) for k, c in enumerate(choice) if c is not None and masks[k].frame == masks[i].frame}
-            opts = [(u + (_angle_deg(R @ c.bearing, cam_b[i]) / BEARING_SIGMA_DEG) ** 2, c)
+            opts = [(u + (_angle_deg(R @ c.bearing, cam_b[i]) / _sigma_deg(masks[i])) ** 2, c)
                     for u, c in pools[i] if id(c) not in taken]
             if opts:
                 choice[i] = min(opts, key=lambda o: o[0])[1]
@@ -141,19 +160,39 @@ def _score(
 ) -> Association:
     used = [i for i, c in enumerate(choice) if c is not None]
     lid = np.array([choice[i].bearing for i in used])  # type: ignore[union-attr]
-    R = kabsch(lid, cam_b[used])
+    w = np.array([1.0 / _sigma_deg(masks[i]) ** 2 for i in used])
+    R = kabsch(lid, cam_b[used], w)
     mis = _angle_deg(lid @ R.T, cam_b[used])
+    sig = np.array([_sigma_deg(masks[i]) for i in used])
     unary = sum(next(u for u, c in pools[i] if c is choice[i]) for i in used)
     size = 0.0
     for a, b in itertools.combinations(used, 2):
         if masks[a].name == masks[b].name:  # one object keeps its size across frames
             size += abs(np.log(choice[a].extent_m / max(choice[b].extent_m, 1e-6)))  # type: ignore[union-attr]
-    score = float(unary + ((mis / BEARING_SIGMA_DEG) ** 2).sum() + size
+    shape = sum(_shape_cost(choice[i], masks[i], R) for i in used)  # type: ignore[arg-type]
+    score = float(unary + ((mis / sig) ** 2).sum() + size + shape
                   + _prior(R, guesses, guess_margin_deg) + 20.0 * (len(masks) - len(used)))
     misfit = [float("nan")] * len(masks)
     for k, i in enumerate(used):
         misfit[i] = float(mis[k])
     return Association(list(choice), misfit, R, score)
+
+
+def _shape_cost(c: Candidate, m: MaskSummary, R: FloatArray) -> float:
+    """How well the cluster's extent, seen through rotation R, matches the mask's width and
+    height (a rotation that rolls the view swaps them)."""
+    if c.directions is None or m.extent_xy is None or len(c.directions) < 3:
+        return 0.0
+    d = c.directions @ R.T
+    d = d[d[:, 2] > 1e-3]
+    if len(d) < 3:
+        return 10.0
+    x, y = d[:, 0] / d[:, 2], d[:, 1] / d[:, 2]
+    cost = 0.0
+    for got, want in ((np.ptp(x), m.extent_xy[0]), (np.ptp(y), m.extent_xy[1])):
+        r = np.log(max(got, 1e-6) / max(want, 1e-6))
+        cost += max(r, 0.0) if m.cut else abs(r)  # a cut mask may be narrower than the object
+    return float(cost)
 
 
 def _drop_misfits(
@@ -164,8 +203,11 @@ def _drop_misfits(
         used = [i for i, c in enumerate(a.choice) if c is not None]
         if len(used) < 3:
             break
-        worst = max(used, key=lambda i: a.misfit_deg[i])
-        if a.misfit_deg[worst] <= max_misfit_deg:
+        def excess(i: int) -> float:
+            return a.misfit_deg[i] - max_misfit_deg * _sigma_deg(masks[i]) / BEARING_SIGMA_DEG
+
+        worst = max(used, key=excess)
+        if excess(worst) <= 0:
             break
         a.notes.append(
             f"{masks[worst].frame}/{masks[worst].name}: no cluster fits the mask "
@@ -175,7 +217,8 @@ def _drop_misfits(
         a.misfit_deg[worst] = float("nan")
         used.remove(worst)
         lid = np.array([a.choice[i].bearing for i in used])  # type: ignore[union-attr]
-        a.R_cam_lidar = kabsch(lid, cam_b[used])
+        w = np.array([1.0 / _sigma_deg(masks[i]) ** 2 for i in used])
+        a.R_cam_lidar = kabsch(lid, cam_b[used], w)
         mis = _angle_deg(lid @ a.R_cam_lidar.T, cam_b[used])
         for k, i in enumerate(used):
             a.misfit_deg[i] = float(mis[k])

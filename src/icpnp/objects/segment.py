@@ -207,6 +207,32 @@ def _components(n: int, rows: IntArray, cols: IntArray) -> IntArray:
     return lab.astype(np.int64)
 
 
+def merge_fragments(points: FloatArray, labels: IntArray, max_gap_m: float, max_ratio: float) -> IntArray:
+    """Join small clusters to a bigger one they nearly touch (a car roof seen at a grazing angle
+    leaves its own ring-shaped cluster: far from the next ring in range, close in 3D)."""
+    valid = labels >= 0
+    if not valid.any():
+        return labels
+    uniq, counts = np.unique(labels[valid], return_counts=True)
+    order = np.argsort(-counts)
+    out = labels.copy()
+    big_trees: list[tuple[int, int, cKDTree]] = []
+    for k in order:
+        lab, n = int(uniq[k]), int(counts[k])
+        pts = points[out == lab]
+        target = None
+        for big_lab, big_n, tree in big_trees:
+            if n <= max_ratio * big_n and np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any():
+                target = big_lab
+                break
+        if target is None:
+            if n >= 30:
+                big_trees.append((lab, n, cKDTree(pts)))
+        else:
+            out[out == lab] = target
+    return out
+
+
 def regrow(
     points: FloatArray, labels: IntArray, ground: Ground, in_range: BoolArray, cfg: ExtractionConfig
 ) -> IntArray:

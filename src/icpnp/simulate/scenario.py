@@ -413,12 +413,17 @@ def _static_scene(
     if config.person_behind:
         s.extend(shapes.person(make_T(np.eye(3), [-1.6, 0.4, 0.0]), PERSON_ID))
     placed = 0
+    cars: list[FloatArray] = []
     for _ in range(400):
         if placed >= config.n_other_cars:
             break
         xy = np.array([rng.uniform(6.0, 25.0), rng.uniform(-10.0, 10.0)])
         if min((_dist_to_segment(xy, p, q) for p, q in segments), default=9.0) < 3.5:
             continue
+        # cars are 4.4 m long: keep clear of every target position and of each other
+        if min((float(np.linalg.norm(xy - c)) for c in keep_clear + cars), default=9.0) < 6.0:
+            continue
+        cars.append(xy)
         T = make_T(R_from_rpy_deg([0, 0, rng.uniform(-180, 180)]), [xy[0], xy[1], 0.0])
         s.extend(shapes.car(T, CAR_ID0 + placed))
         placed += 1

@@ -1,0 +1,129 @@
+"""Object extraction from raw scans against the simulator's labels, and on real data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import sim, verify_result
+
+from icpnp.calibrate import calibrate
+from icpnp.geometry import perturb_T_cam_lidar, transform_points
+from icpnp.objects import extract_objects
+
+
+def _precision_recall(s, indices):
+    out = {}
+    for f in s.dataset.frames:
+        for name in f.masks:
+            truth = s.labels[f.stem] == s.object_ids[name]
+            idx = indices.get((f.stem, name))
+            if idx is None:
+                out[(f.stem, name)] = (0.0, 0.0)
+                continue
+            got = np.zeros(len(truth), bool)
+            got[idx] = True
+            tp = (got & truth).sum()
+            out[(f.stem, name)] = (tp / got.sum(), tp / truth.sum())
+    return out
+
+
+@pytest.mark.parametrize(
+    ("scenario", "overrides"),
+    [
+        ("paper", {}),
+        ("paper", {"lidar": "os1-16"}),
+        ("paper", {"lidar": "os1-128"}),
+        ("paper", {"lidar": "vlp-32c"}),
+        ("spread", {"n_frames": 4}),
+        ("multi", {"n_frames": 2, "n_objects": 3}),
+        ("car", {}),
+        ("person", {}),
+    ],
+)
+def test_extraction_precision_and_recall(scenario, overrides):
+    """Object points of a calibration from raw scans (extraction, then refinement)."""
+    for seed in (0, 1):
+        s = sim(scenario, seed, **overrides)
+        res = calibrate(s.dataset, s.T_cam_lidar_init)
+        pr = _precision_recall(s, res.object_indices)
+        prec = np.mean([p for p, _ in pr.values()])
+        rec = np.mean([r for _, r in pr.values()])
+        assert prec >= 0.95 and rec >= 0.90, f"seed {seed}: {pr}"
+
+
+def test_raw_extraction_is_already_precise():
+    s = sim("paper", 2)
+    pr = _precision_recall(s, extract_objects(s.dataset, s.T_cam_lidar_init).indices)
+    assert min(p for p, _ in pr.values()) >= 0.95 and min(r for _, r in pr.values()) >= 0.85, pr
+
+
+def test_extraction_with_a_moving_observer_and_a_parked_car():
+    s = sim("car", 2, observer_step_m=1.0, object_static=True)
+    ext = extract_objects(s.dataset, s.T_cam_lidar_init)
+    assert ext.observer_static is False
+    pr = _precision_recall(s, ext.indices)
+    assert min(p for p, _ in pr.values()) >= 0.95 and np.mean([r for _, r in pr.values()]) >= 0.9, pr
+
+
+def test_motion_cues_and_object_motion():
+    s = sim("paper", 3)
+    ext = extract_objects(s.dataset, s.T_cam_lidar_init)
+    assert ext.observer_static is True
+    seg = ext.segmentation["000000"]
+    chosen = seg.labels[ext.indices[("000000", "object")][0]]
+    moved = {c.label: c.moved_fraction for c in seg.candidates}
+    assert moved[chosen] > 0.5 > np.median(list(moved.values()))
+    (motion,) = ext.object_motion["object"]
+    assert np.isfinite(motion["delta_yaw_deg"]) and len(motion["delta_position_m"]) == 3
+
+
+def test_in_view_cut_drops_the_person_behind_the_robot():
+    s = sim("paper", 0)
+    ext = extract_objects(s.dataset, None)  # the nominal forward mounting
+    f = s.dataset.frames[0]
+    person = s.labels[f.stem] == 200
+    assert person.any()
+    assert not ext.segmentation[f.stem].in_view[person].any()
+    assert ext.segmentation[f.stem].in_view.mean() < 0.8
+
+
+def test_a_mask_without_a_matching_object_is_dropped_with_a_reason():
+    s = sim("spread", 4, n_frames=4, n_trees=0)
+    ds = s.dataset
+    frames = [f for f in ds.frames]
+    # move frame 2's mask up into the sky: no cluster can fit it
+    m = frames[2].masks["object"]
+    moved = np.zeros_like(m)
+    moved[:-120] = m[120:]
+    frames[2].masks["object"] = moved
+    ext = extract_objects(ds, s.T_cam_lidar_init)
+    frames[2].masks["object"] = m  # restore the cached scene
+    assert ("000002", "object") in ext.dropped
+    assert any("000002" in w for w in ext.warnings)
+    assert len(ext.indices) == 3
+
+
+def test_calibrate_on_raw_scans_end_to_end():
+    s = sim("spread", 5, n_frames=6)
+    res = calibrate(s.dataset, s.T_cam_lidar_init)
+    verify_result(res.T_cam_lidar, s.T_cam_lidar_true, 0.6, 0.03)
+
+
+def test_real_calibanything_frame_vehicles_are_found(shared_data):
+    from icpnp.dataset.calibanything import read_calibanything
+
+    ds = read_calibanything(shared_data / "calibanything-ours" / "1", mask_names=["003", "004"])
+    T_ref = ds.T_cam_lidar_reference
+    f = ds.frames[0]
+    for signs in [(1, 1, 1), (-1, 1, -1), (1, -1, -1)]:
+        T0 = perturb_T_cam_lidar(T_ref, np.array(signs) * 20.0, [0.0, 0.0, 0.0])
+        ext = extract_objects(ds, T0)
+        for name, expected_range in (("003", 21.9), ("004", 29.6)):  # car, truck
+            idx = ext.indices[(f.stem, name)]
+            pts = f.cloud.points[idx]
+            assert len(idx) > 200
+            assert abs(np.median(np.linalg.norm(pts, axis=1)) - expected_range) < 2.0
+            uv, ok = ds.camera.project(transform_points(T_ref, pts))
+            ok &= ds.camera.in_image(uv)
+            inside = f.masks[name][np.rint(uv[ok, 1]).astype(int), np.rint(uv[ok, 0]).astype(int)]
+            assert inside.mean() > 0.8, f"{name}: {inside.mean():.2f} of its points in its mask"

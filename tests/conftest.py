@@ -38,14 +38,22 @@ def truth_observations(s: Simulation, config: CalibrationConfig | None = None) -
             c = f.cloud.select(s.labels[f.stem] == s.object_ids[name])
             out.append(
                 make_observation(
-                    f.stem, name, c.points, mask, s.dataset.camera, geometry,
-                    ring=c.field("ring"), bottom_edges=cfg.solver.bottom_edges,
+                    f.stem,
+                    name,
+                    c.points,
+                    mask,
+                    s.dataset.camera,
+                    geometry,
+                    ring=c.field("ring"),
+                    bottom_edges=cfg.solver.bottom_edges,
                 )
             )
     return out
 
 
-def verify_result(T_est: np.ndarray, T_true: np.ndarray, max_rot_deg: float, max_trans_m: float) -> None:
+def verify_result(
+    T_est: np.ndarray, T_true: np.ndarray, max_rot_deg: float, max_trans_m: float
+) -> None:
     """Assert an estimate is within bounds of the truth, with the errors in the message."""
     e = pose_error(T_est, T_true)
     assert e.rotation_deg <= max_rot_deg and e.translation_m <= max_trans_m, (

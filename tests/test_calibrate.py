@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import sim, truth_observations, verify_result
 
+from conftest import sim, truth_observations, verify_result
 from icpnp.calibrate import calibrate, solve
 from icpnp.errors import CalibrationError, ConfigError
 from icpnp.geometry import make_T, perturb_T_cam_lidar, pose_error
@@ -77,8 +77,12 @@ def test_several_objects_in_one_frame_count_as_observations():
 
 def test_weak_geometry_is_reported():
     same_depth = sim("spread", 1, n_frames=2, depth_range_m=(3.5, 3.5))
-    res = solve(truth_observations(same_depth), same_depth.dataset.camera, same_depth.T_cam_lidar_true,
-                start="given")
+    res = solve(
+        truth_observations(same_depth),
+        same_depth.dataset.camera,
+        same_depth.T_cam_lidar_true,
+        start="given",
+    )
     assert any("weak geometry" in w for w in res.warnings), res.warnings
     good = sim("spread", 1, n_frames=8)
     res = solve(truth_observations(good), good.dataset.camera, good.T_cam_lidar_true, start="given")
@@ -111,8 +115,14 @@ def _one_obs(**kw):
     s = sim("paper", 0)
     f = s.dataset.frames[0]
     pts = s.object_points(f.stem, "object")
-    args = dict(frame=f.stem, name="object", points_lidar=pts, mask=f.masks["object"],
-                camera=s.dataset.camera, geometry=ScanGeometry.from_cloud(f.cloud))
+    args = dict(
+        frame=f.stem,
+        name="object",
+        points_lidar=pts,
+        mask=f.masks["object"],
+        camera=s.dataset.camera,
+        geometry=ScanGeometry.from_cloud(f.cloud),
+    )
     args.update(kw)
     return make_observation(**args)
 

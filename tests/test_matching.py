@@ -22,7 +22,9 @@ def test_closest_pixel_matches_a_kdtree_exactly():
     m = _blob_mask()
     f = MaskField.from_mask(m)
     rng = np.random.default_rng(0)
-    uv = np.stack([rng.integers(0, m.shape[1], 2000), rng.integers(0, m.shape[0], 2000)], 1).astype(float)
+    uv = np.stack([rng.integers(0, m.shape[1], 2000), rng.integers(0, m.shape[0], 2000)], 1).astype(
+        float
+    )
     got = f.closest_pixel(uv)
     v, u = np.nonzero(m)
     pts = np.stack([u, v], 1)
@@ -76,7 +78,7 @@ def test_affine_premap_recovers_a_rotation_and_two_scales():
     th = np.radians(25)
     R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     mask_set = (base * [1.3, 0.7]) @ R.T + [200.0, 120.0]
-    proj = base + [50.0, 40.0]
+    proj = base + np.array([50.0, 40.0])
     mapped = affine_premap(proj, mask_set)
     assert np.allclose(mapped, mask_set, atol=1e-6)
 
@@ -86,4 +88,6 @@ def test_affine_premap_does_not_rotate_by_the_axis_of_a_round_set():
     disc = rng.normal(size=(400, 2)) * 10
     mapped = affine_premap(disc + 5.0, disc + 7.0)
     assert np.allclose(mapped.mean(0), (disc + 7.0).mean(0))
-    assert np.corrcoef((mapped - mapped.mean(0)).ravel(), (disc - disc.mean(0)).ravel())[0, 1] > 0.95
+    assert (
+        np.corrcoef((mapped - mapped.mean(0)).ravel(), (disc - disc.mean(0)).ravel())[0, 1] > 0.95
+    )

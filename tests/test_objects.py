@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import sim, verify_result
 
+from conftest import sim, verify_result
 from icpnp.calibrate import calibrate
 from icpnp.geometry import perturb_T_cam_lidar, transform_points
 from icpnp.objects import extract_objects
@@ -62,7 +62,9 @@ def test_extraction_with_a_moving_observer_and_a_parked_car():
     ext = extract_objects(s.dataset, s.T_cam_lidar_init)
     assert ext.observer_static is False
     pr = _precision_recall(s, ext.indices)
-    assert min(p for p, _ in pr.values()) >= 0.95 and np.mean([r for _, r in pr.values()]) >= 0.9, pr
+    assert min(p for p, _ in pr.values()) >= 0.95 and np.mean([r for _, r in pr.values()]) >= 0.9, (
+        pr
+    )
 
 
 def test_motion_cues_and_object_motion():

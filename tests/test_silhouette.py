@@ -28,8 +28,16 @@ def _wall_scan(stagger: np.ndarray, az_range=(-0.1, 0.1), top_beam=10, dist=5.0,
         az = np.arange(-512, 512) * STEP + stagger[b] * STEP
         az = az[(az >= az_range[0]) & (az <= az_range[1])]
         r = (np.full_like(az, dist) if round_ else dist / np.cos(az)) / np.cos(ELEV[b])
-        pts.append(np.stack([r * np.cos(ELEV[b]) * np.cos(az), r * np.cos(ELEV[b]) * np.sin(az),
-                             r * np.sin(ELEV[b])], 1))
+        pts.append(
+            np.stack(
+                [
+                    r * np.cos(ELEV[b]) * np.cos(az),
+                    r * np.cos(ELEV[b]) * np.sin(az),
+                    r * np.sin(ELEV[b]),
+                ],
+                1,
+            )
+        )
         ring.append(np.full(len(az), b))
     return np.concatenate(pts), np.concatenate(ring)
 

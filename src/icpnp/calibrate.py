@@ -99,7 +99,10 @@ def _edge_ratio(result: CalibrationResult) -> float:
 
 
 def _refine(
-    dataset: Dataset, extraction: Extraction, result: CalibrationResult, method: str,
+    dataset: Dataset,
+    extraction: Extraction,
+    result: CalibrationResult,
+    method: str,
     cfg: CalibrationConfig,
 ) -> CalibrationResult:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
@@ -117,13 +120,20 @@ def _refine(
         saved = (dict(extraction.indices), dict(extraction.clouds))
         extraction.indices = dict(base)  # always re-select from the original clusters
         extraction.clouds = {k: c for k, c in saved[1].items()}
-        if not refine_with_extrinsic(extraction, dataset, result.T_cam_lidar, cfg.extraction,
-                                     margin_px=margin):
+        if not refine_with_extrinsic(
+            extraction, dataset, result.T_cam_lidar, cfg.extraction, margin_px=margin
+        ):
             extraction.indices, extraction.clouds = saved
             continue
         try:
-            refined = solve(dataset_observations(dataset, cfg, extraction), dataset.camera,
-                            result.T_cam_lidar, method, start="given", config=cfg)
+            refined = solve(
+                dataset_observations(dataset, cfg, extraction),
+                dataset.camera,
+                result.T_cam_lidar,
+                method,
+                start="given",
+                config=cfg,
+            )
         except CalibrationError:
             extraction.indices, extraction.clouds = saved
             continue
@@ -167,8 +177,14 @@ def dataset_observations(
                 continue
             obs.append(
                 make_observation(
-                    f.stem, name, cloud.points, mask, dataset.camera, geometry,
-                    ring=cloud.field("ring"), bottom_edges=cfg.solver.bottom_edges,
+                    f.stem,
+                    name,
+                    cloud.points,
+                    mask,
+                    dataset.camera,
+                    geometry,
+                    ring=cloud.field("ring"),
+                    bottom_edges=cfg.solver.bottom_edges,
                     min_points=cfg.quality.min_points,
                 )
             )
@@ -232,8 +248,18 @@ def solve(
         converged, iterations, history = trace.converged, trace.iterations, trace.history
     timings["solve"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    result = _assess(obs, camera, T, T0, method, converged, iterations, history, cfg,
-                     check_deviation=mounting != "all")
+    result = _assess(
+        obs,
+        camera,
+        T,
+        T0,
+        method,
+        converged,
+        iterations,
+        history,
+        cfg,
+        check_deviation=mounting != "all",
+    )
     result.start = {"mode": start, "hypotheses": len(hypotheses)}
     timings["quality"] = time.perf_counter() - t0
     result.timings_s = timings
@@ -305,7 +331,12 @@ def _assess(
     reports = [observation_report(o, camera, T, cfg.solver.mask_sigma_px) for o in obs]
     fine = SilhouetteObjective(obs, camera, cfg.solver, coverage=False)
     unc = uncertainty(
-        obs, camera, T, fine, cfg.solver.huber_k, cfg.solver.fine_loss,
+        obs,
+        camera,
+        T,
+        fine,
+        cfg.solver.huber_k,
+        cfg.solver.fine_loss,
         cfg.quality.covariance_inflation,
     )
     warnings = geometry_warnings(unc, cfg.quality)
@@ -319,8 +350,10 @@ def _assess(
         reasons.append(f"footprint-vs-mask IoU {mean_iou:.2f} < {cfg.quality.min_iou:.2f}")
     ratio = np.nanmedian([r.edge_rms_ratio for r in reports])
     if not np.isfinite(ratio) or ratio > cfg.quality.max_edge_rms_ratio:
-        reasons.append(f"silhouette edges miss the mask outlines by {ratio:.1f}x their expected "
-                       f"error (limit {cfg.quality.max_edge_rms_ratio:.1f}x)")
+        reasons.append(
+            f"silhouette edges miss the mask outlines by {ratio:.1f}x their expected "
+            f"error (limit {cfg.quality.max_edge_rms_ratio:.1f}x)"
+        )
     if check_deviation:
         dev = rotation_angle_deg(T[:3, :3], T0[:3, :3])
         if dev > cfg.quality.max_init_deviation_deg:

@@ -167,7 +167,10 @@ def calibrate(
     mounting: Annotated[
         str | None,
         typer.Option(
-            help="Without --init: +x-z (default: camera looks along lidar +x), any code like -y-z, front/back/left/right, or 'all'.",
+            help=(
+                "Without --init: +x-z (default: camera looks along lidar +x), any code like "
+                "-y-z, front/back/left/right, or 'all'."
+            ),
             rich_help_panel="Start",
         ),
     ] = None,
@@ -315,11 +318,11 @@ def _print_metrics(m: dict[str, Any]) -> None:
     t.add_column("metric")
     t.add_column("value", justify="right")
     t.add_row("translation error (norm)", f"{100 * m['translation_m']:.2f} cm")
-    for ax, v in zip("xyz", m["translation_xyz_m"]):
+    for ax, v in zip("xyz", m["translation_xyz_m"], strict=True):
         t.add_row(f"  along lidar {ax}", f"{100 * v:+.2f} cm")
     t.add_row("  along the optical axis", f"{100 * m['translation_cam_m'][2]:+.2f} cm")
     t.add_row("rotation error (angle)", f"{m['rotation_deg']:.3f} deg")
-    for ax, v in zip(("roll", "pitch", "yaw"), m["rpy_deg"]):
+    for ax, v in zip(("roll", "pitch", "yaw"), m["rpy_deg"], strict=True):
         t.add_row(f"  {ax}", f"{v:+.3f} deg")
     if "mean_pixel_error_px" in m:
         t.add_row("mean pixel error", f"{m['mean_pixel_error_px']:.2f} px")

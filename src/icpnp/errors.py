@@ -20,4 +20,5 @@ class ConfigError(IcpnpError):
 
 
 class CalibrationError(IcpnpError):
-    """The input cannot give a calibration (too few points, object out of view, degenerate motion)."""
+    """The input cannot give a calibration (too few points, object out of view, degenerate
+    motion)."""

@@ -90,7 +90,7 @@ class MaskField:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.mask.shape  # type: ignore[return-value]
+        return (int(self.mask.shape[0]), int(self.mask.shape[1]))
 
     def _clamp(self, uv: FloatArray) -> FloatArray:
         h, w = self.mask.shape
@@ -165,7 +165,7 @@ class MaskField:
             return np.zeros((0, 2))
         allp = np.concatenate(pts)
         allp = allp[~self.is_cut(allp)]  # the image border is not the object's outline
-        stride = max(int(round(step_px)), 1)
+        stride = max(round(step_px), 1)
         return allp[::stride]
 
 

@@ -38,7 +38,8 @@ but it makes a hypothesis that loses the object score badly."""
 
 
 def pose_jacobian(points_cam: FloatArray) -> FloatArray:
-    """d(point)/d(delta) (N, 3, 6) for the left perturbation of :func:`icpnp.geometry.left_perturb`."""
+    """d(point)/d(delta) (N, 3, 6) for the left perturbation of
+    :func:`icpnp.geometry.left_perturb`."""
     n = len(points_cam)
     J = np.zeros((n, 3, 6))
     x, y, z = points_cam[:, 0], points_cam[:, 1], points_cam[:, 2]
@@ -328,7 +329,7 @@ def levenberg_marquardt(
     converged = False
     it = 0
     H = np.zeros((6, 6))
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
         H = lin.J.T @ (w[:, None] * lin.J)
         g = lin.J.T @ (w * lin.r)
         improved = False

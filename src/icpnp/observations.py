@@ -73,7 +73,8 @@ def make_observation(
         )
     if mask.shape != (camera.height, camera.width):
         raise CalibrationError(
-            f"{where}: mask is {mask.shape[1]}x{mask.shape[0]}, camera is {camera.width}x{camera.height}"
+            f"{where}: mask is {mask.shape[1]}x{mask.shape[0]}, "
+            f"camera is {camera.width}x{camera.height}"
         )
     if not mask.any():
         raise CalibrationError(f"{where}: mask is empty")

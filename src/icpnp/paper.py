@@ -73,7 +73,7 @@ def solve_closest(
     cfg: SolverConfig,
     affine: bool = False,
 ) -> tuple[FloatArray, IterationTrace]:
-    """Algorithm 1 with the Closest (or Closest-affine) operator; returns T_cam_lidar and a trace."""
+    """Algorithm 1 with the Closest (or Closest-affine) operator: T_cam_lidar and a trace."""
     T = np.asarray(T0, dtype=float).copy()
     trace = IterationTrace()
     tol_rot = np.radians(cfg.tol_rotation_deg)

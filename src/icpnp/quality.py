@@ -6,6 +6,7 @@ Everything here evaluates a finished estimate; nothing feeds back into the solve
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -40,7 +41,7 @@ class ObservationReport:
     """Mean distance of the points outside the mask to it (the paper's Closest cost), pixels."""
     in_image_fraction: float
 
-    def as_dict(self) -> dict[str, object]:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 

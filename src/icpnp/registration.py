@@ -60,8 +60,13 @@ def register(
     if method is None:
         method = "GICP" if min(len(tgt), len(src)) >= GICP_MIN_POINTS else "ICP"
     res = small_gicp.align(
-        tgt, src, T0, registration_type=method, downsampling_resolution=downsampling_m,
-        max_correspondence_distance=max_correspondence_m, max_iterations=50,
+        tgt,
+        src,
+        T0,
+        registration_type=method,
+        downsampling_resolution=downsampling_m,
+        max_correspondence_distance=max_correspondence_m,
+        max_iterations=50,
         num_threads=1,
     )
     T = np.asarray(res.T_target_source, dtype=float)

@@ -162,7 +162,7 @@ def _phase_groups(beams: IntArray, geometry: ScanGeometry) -> dict[int, int]:
     step = geometry.azimuth_step_rad
     ph = geometry.phase_rad
     out: dict[int, int] = {}
-    n_bins = max(int(round(1.0 / SAME_PHASE_COLUMNS)), 1)
+    n_bins = max(round(1.0 / SAME_PHASE_COLUMNS), 1)
     for b in beams:
         b = int(b)
         if b < len(ph) and np.isfinite(ph[b]):
@@ -224,15 +224,15 @@ def extract_silhouette(
         z3 = np.zeros((0, 3))
         z = np.zeros(0)
         return Silhouette(z3, z3, z, np.zeros(0, np.int8), np.zeros(0, np.int64), z, z3)
-    j, kind, daz, del_, s, g = (np.asarray(v) for v in zip(*edges))
-    j = j.astype(np.int64)
-    r_edge = _outline_range(p, rng, az, el, j, kind, del_, dphi)
-    mid = _direction(az[j] + daz / 2, el[j] + del_ / 2) * r_edge[:, None]
-    miss = _direction(az[j] + daz, el[j] + del_) * r_edge[:, None]
-    position = np.where(kind <= RIGHT, beam[j], az[j] / dphi).astype(float)
-    return Silhouette(
-        mid, miss, s.astype(float), kind.astype(np.int8), g.astype(np.int64), position, p[j]
-    )
+    cols = [np.asarray(v) for v in zip(*edges, strict=True)]
+    pt, kinds = cols[0].astype(np.int64), cols[1].astype(np.int8)
+    daz, del_, sigma = cols[2], cols[3], cols[4].astype(float)
+    groups: IntArray = cols[5].astype(np.int64)
+    r_edge = _outline_range(p, rng, az, el, pt, kinds, del_, dphi)
+    mid = _direction(az[pt] + daz / 2, el[pt] + del_ / 2) * r_edge[:, None]
+    miss = _direction(az[pt] + daz, el[pt] + del_) * r_edge[:, None]
+    position = np.where(kinds <= RIGHT, beam[pt], az[pt] / dphi).astype(float)
+    return Silhouette(mid, miss, sigma, kinds, groups, position, p[pt])
 
 
 def _outline_range(

@@ -68,7 +68,8 @@ def load_dataset(path: str | os.PathLike[str], format: str | None = None) -> Dat
     if p.is_dir() and any((p / n).exists() for n in ("camera.yaml", "lidar", "masks")):
         return read_folder(p)  # an incomplete icpnp layout: let the reader name what is missing
     raise DatasetError(
-        f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and masks/ folders)"
+        f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and "
+        "masks/ folders)"
     )
 
 

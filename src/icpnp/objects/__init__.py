@@ -6,6 +6,7 @@ masked object (the paper's Sec. 3.4), without trusting the initial guess beyond 
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -76,7 +77,7 @@ class Extraction:
     def summary(self) -> dict[str, object]:
         """Plain-Python summary for report.json."""
         return {
-            "points": {f"{s}/{n}": int(len(i)) for (s, n), i in self.indices.items()},
+            "points": {f"{s}/{n}": len(i) for (s, n), i in self.indices.items()},
             "dropped": {f"{s}/{n}": r for (s, n), r in self.dropped.items()},
             "observer_static": self.observer_static,
             "object_motion": self.object_motion,
@@ -94,7 +95,10 @@ def _guesses(T_init: FloatArray | None, mounting: str | None) -> list[FloatArray
 
 
 def segment_frame(
-    frame: Frame, camera: Camera, guesses: list[FloatArray], cfg: ExtractionConfig,
+    frame: Frame,
+    camera: Camera,
+    guesses: list[FloatArray],
+    cfg: ExtractionConfig,
     rng: np.random.Generator,
 ) -> FrameSegmentation:
     """In-view cut, ground removal, clustering and candidate objects of one scan."""
@@ -107,18 +111,29 @@ def segment_frame(
     labels = cluster(pts, view & ~ground.mask, geometry, frame.cloud.field("ring"), cfg)
     labels = merge_fragments(pts, labels, cfg.fragment_gap_m, 0.25)
     labels = regrow(pts, labels, ground, view, cfg)
-    return FrameSegmentation(frame.stem, view, ground, labels, _candidates(frame.stem, pts, labels, geometry, cfg), geometry)
+    return FrameSegmentation(
+        frame.stem,
+        view,
+        ground,
+        labels,
+        _candidates(frame.stem, pts, labels, geometry, cfg),
+        geometry,
+    )
 
 
 def _candidates(
-    stem: str, pts: FloatArray, labels: NDArray[np.int64], geometry: ScanGeometry, cfg: ExtractionConfig
+    stem: str,
+    pts: FloatArray,
+    labels: NDArray[np.int64],
+    geometry: ScanGeometry,
+    cfg: ExtractionConfig,
 ) -> list[Candidate]:
     el = geometry.elevations_rad
     if len(el) > 1:  # each return stands for one column by its beam's local spacing
         gaps = np.gradient(el)
     else:
         el, gaps = np.zeros(1), np.full(1, np.radians(0.4))
-    out = []
+    out: list[Candidate] = []
     valid = labels >= 0
     if not valid.any():
         return out
@@ -141,8 +156,9 @@ def _candidates(
         solid = float((geometry.azimuth_step_rad * gaps[beam] * np.cos(e)).sum())
         sub = p[:: max(len(p) // 200, 1)]
         dirs = sub / np.linalg.norm(sub, axis=1, keepdims=True)
-        out.append(Candidate(stem, int(lab), idx, c, c / np.linalg.norm(c), solid, extent,
-                             directions=dirs))
+        out.append(
+            Candidate(stem, int(lab), idx, c, c / np.linalg.norm(c), solid, extent, directions=dirs)
+        )
     return out
 
 
@@ -196,33 +212,46 @@ def extract_objects(
             masks.append(mask_summary(f.stem, name, m, dataset.camera))
             keys.append((f.stem, name))
     rotations = [G[:3, :3] for G in guesses]
-    assoc = associate(
-        masks, {s: fs.candidates for s, fs in seg.items()}, rotations,
-        cfg.max_solid_angle_ratio, cfg.max_bearing_misfit_deg,
-        guess_margin_deg=cfg.view_margin_deg + 20.0,
-    ) if masks else None
+    assoc = (
+        associate(
+            masks,
+            {s: fs.candidates for s, fs in seg.items()},
+            rotations,
+            cfg.max_solid_angle_ratio,
+            cfg.max_bearing_misfit_deg,
+            guess_margin_deg=cfg.view_margin_deg + 20.0,
+        )
+        if masks
+        else None
+    )
     timings["associate"] = time.perf_counter() - t0
     ext = Extraction({}, {}, {}, seg, assoc, observer_static=static, timings_s=timings)
     frames = {f.stem: f for f in dataset.frames}
     for k, key in enumerate(keys):
         c = assoc.choice[k] if assoc is not None else None
         if c is None:
-            reason = next((n for n in (assoc.notes if assoc else []) if n.startswith(f"{key[0]}/{key[1]}:")),
-                          f"{key[0]}/{key[1]}: no cluster fits the mask")
+            reason = next(
+                (n for n in (assoc.notes if assoc else []) if n.startswith(f"{key[0]}/{key[1]}:")),
+                f"{key[0]}/{key[1]}: no cluster fits the mask",
+            )
             ext.dropped[key] = reason
             ext.warnings.append(reason + "; observation dropped")
             continue
         ext.indices[key] = c.index
         ext.clouds[key] = frames[key[0]].cloud.select(c.index)
     if assoc is not None:
-        ext.warnings += [n for n in assoc.notes if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)]
+        ext.warnings += [
+            n for n in assoc.notes if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)
+        ]
     t0 = time.perf_counter()
     ext.object_motion = _object_motion(ext, keys)
     timings["object_motion"] = time.perf_counter() - t0
     return ext
 
 
-def _motion_cues(dataset: Dataset, seg: dict[str, FrameSegmentation], cfg: ExtractionConfig) -> bool | None:
+def _motion_cues(
+    dataset: Dataset, seg: dict[str, FrameSegmentation], cfg: ExtractionConfig
+) -> bool | None:
     """Moved fraction of every candidate; returns whether the observer stood still."""
     frames = dataset.frames
     if len(frames) < 2:
@@ -269,29 +298,48 @@ def _motion_cues(dataset: Dataset, seg: dict[str, FrameSegmentation], cfg: Extra
     return observer_static
 
 
-def _object_motion(ext: Extraction, keys: list[tuple[str, str]]) -> dict[str, list[dict[str, object]]]:
+def _object_motion(
+    ext: Extraction, keys: list[tuple[str, str]]
+) -> dict[str, list[dict[str, object]]]:
     """Pose change of each object between consecutive frames where it was found (lidar frame of
     the earlier frame; includes the observer's motion when the robot moved)."""
     out: dict[str, list[dict[str, object]]] = {}
     names = sorted({n for _, n in keys})
     for name in names:
         stems = [s for s, n in keys if n == name and (s, n) in ext.clouds]
-        for a, b in zip(stems[:-1], stems[1:], strict=True):
+        for a, b in itertools.pairwise(stems):
             pa, pb = ext.clouds[(a, name)].points, ext.clouds[(b, name)].points
             T0 = make_T(np.eye(3), pa.mean(axis=0) - pb.mean(axis=0))
-            reg = register(pa, pb, T0, downsampling_m=0.02, max_correspondence_m=0.3, max_rmse_m=0.1,
-                           min_inlier_fraction=0.3)
+            reg = register(
+                pa,
+                pb,
+                T0,
+                downsampling_m=0.02,
+                max_correspondence_m=0.3,
+                max_rmse_m=0.1,
+                min_inlier_fraction=0.3,
+            )
             T = reg.T_target_source
             yaw = float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))
-            out.setdefault(name, []).append({
-                "from": b, "to": a, "delta_position_m": T[:3, 3].tolist(), "delta_yaw_deg": yaw,
-                "method": reg.method, "trusted": reg.ok, "inlier_fraction": reg.inlier_fraction,
-            })
+            out.setdefault(name, []).append(
+                {
+                    "from": b,
+                    "to": a,
+                    "delta_position_m": T[:3, 3].tolist(),
+                    "delta_yaw_deg": yaw,
+                    "method": reg.method,
+                    "trusted": reg.ok,
+                    "inlier_fraction": reg.inlier_fraction,
+                }
+            )
     return out
 
 
 def refine_with_extrinsic(
-    ext: Extraction, dataset: Dataset, T_cam_lidar: FloatArray, cfg: ExtractionConfig,
+    ext: Extraction,
+    dataset: Dataset,
+    T_cam_lidar: FloatArray,
+    cfg: ExtractionConfig,
     margin_px: float | None = None,
 ) -> int:
     """Re-select each object's points with a calibration: its cluster's points that project into
@@ -331,7 +379,9 @@ def refine_with_extrinsic(
     return changed
 
 
-def _visible(idx: NDArray[np.int64], points_cam: FloatArray, uv: FloatArray, cell_px: int = 4) -> NDArray[np.int64]:
+def _visible(
+    idx: NDArray[np.int64], points_cam: FloatArray, uv: FloatArray, cell_px: int = 4
+) -> NDArray[np.int64]:
     """Drop points the camera cannot see: farther along its rays than the nearest points that
     project near them (something behind the object that the offset lidar saw past its edge)."""
     if len(idx) == 0:
@@ -345,7 +395,9 @@ def _visible(idx: NDArray[np.int64], points_cam: FloatArray, uv: FloatArray, cel
     near = zbuf.copy()  # nearest depth in the 3x3 neighbourhood of each cell
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
-            near[1:-1, 1:-1] = np.minimum(near[1:-1, 1:-1], zbuf[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx])
+            near[1:-1, 1:-1] = np.minimum(
+                near[1:-1, 1:-1], zbuf[1 + dy : h + 1 + dy, 1 + dx : w + 1 + dx]
+            )
     ref = near[cells[:, 1] + 1, cells[:, 0] + 1]
     keep = z <= ref + np.maximum(0.8, 0.08 * ref)
     return idx[keep]

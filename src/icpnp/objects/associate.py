@@ -121,8 +121,11 @@ def associate(
         scored = sorted([s for s in scored if np.isfinite(s[0])], key=lambda s: s[0])[:keep]
         pools.append(scored)
     usable = [i for i, p in enumerate(pools) if p]
-    notes = [f"{masks[i].frame}/{masks[i].name}: no cluster of a plausible size"
-             for i in range(len(masks)) if not pools[i]]
+    notes = [
+        f"{masks[i].frame}/{masks[i].name}: no cluster of a plausible size"
+        for i in range(len(masks))
+        if not pools[i]
+    ]
     if not usable:
         return Association([None] * len(masks), [float("nan")] * len(masks), None, np.inf, notes)
     cam_b = np.array([m.bearing for m in masks])
@@ -131,7 +134,7 @@ def associate(
     whole = [i for i in usable if not masks[i].cut]
     i0, i1 = _farthest_pair(cam_b, whole if len(whole) >= 2 else usable)
     best: Association | None = None
-    for (u0, c0), (u1, c1) in itertools.product(pools[i0], pools[i1]):
+    for (_, c0), (_, c1) in itertools.product(pools[i0], pools[i1]):
         if c0 is c1:
             continue
         R = kabsch(np.array([c0.bearing, c1.bearing]), cam_b[[i0, i1]])
@@ -140,9 +143,16 @@ def associate(
         for i in usable:
             if i in (i0, i1):
                 continue
-            taken = {id(c) for k, c in enumerate(choice) if c is not None and masks[k].frame == masks[i].frame}
-            opts = [(u + (_angle_deg(R @ c.bearing, cam_b[i]) / _sigma_deg(masks[i])) ** 2, c)
-                    for u, c in pools[i] if id(c) not in taken]
+            taken = {
+                id(c)
+                for k, c in enumerate(choice)
+                if c is not None and masks[k].frame == masks[i].frame
+            }
+            opts = [
+                (u + (_angle_deg(R @ c.bearing, cam_b[i]) / _sigma_deg(masks[i])) ** 2, c)
+                for u, c in pools[i]
+                if id(c) not in taken
+            ]
             if opts:
                 choice[i] = min(opts, key=lambda o: o[0])[1]
         cand = _score(masks, choice, pools, cam_b, guesses, guess_margin_deg)
@@ -154,8 +164,11 @@ def associate(
 
 
 def _score(
-    masks: list[MaskSummary], choice: list[Candidate | None],
-    pools: list[list[tuple[float, Candidate]]], cam_b: FloatArray, guesses: list[FloatArray],
+    masks: list[MaskSummary],
+    choice: list[Candidate | None],
+    pools: list[list[tuple[float, Candidate]]],
+    cam_b: FloatArray,
+    guesses: list[FloatArray],
     guess_margin_deg: float,
 ) -> Association:
     used = [i for i, c in enumerate(choice) if c is not None]
@@ -169,9 +182,15 @@ def _score(
     for a, b in itertools.combinations(used, 2):
         if masks[a].name == masks[b].name:  # one object keeps its size across frames
             size += abs(np.log(choice[a].extent_m / max(choice[b].extent_m, 1e-6)))  # type: ignore[union-attr]
-    shape = sum(_shape_cost(choice[i], masks[i], R) for i in used)  # type: ignore[arg-type]
-    score = float(unary + ((mis / sig) ** 2).sum() + size + shape
-                  + _prior(R, guesses, guess_margin_deg) + 20.0 * (len(masks) - len(used)))
+    shape = sum(_shape_cost(choice[i], masks[i], R) for i in used)  # type: ignore[arg-type, misc]
+    score = float(
+        unary
+        + ((mis / sig) ** 2).sum()
+        + size
+        + shape
+        + _prior(R, guesses, guess_margin_deg)
+        + 20.0 * (len(masks) - len(used))
+    )
     misfit = [float("nan")] * len(masks)
     for k, i in enumerate(used):
         misfit[i] = float(mis[k])
@@ -203,6 +222,7 @@ def _drop_misfits(
         used = [i for i, c in enumerate(a.choice) if c is not None]
         if len(used) < 3:
             break
+
         def excess(i: int) -> float:
             return a.misfit_deg[i] - max_misfit_deg * _sigma_deg(masks[i]) / BEARING_SIGMA_DEG
 
@@ -226,21 +246,30 @@ def _drop_misfits(
 
 
 def _single(
-    masks: list[MaskSummary], pools: list[list[tuple[float, Candidate]]], usable: list[int],
-    guesses: list[FloatArray], guess_margin_deg: float, notes: list[str],
+    masks: list[MaskSummary],
+    pools: list[list[tuple[float, Candidate]]],
+    usable: list[int],
+    guesses: list[FloatArray],
+    guess_margin_deg: float,
+    notes: list[str],
 ) -> Association:
     """Bearings cannot fix a rotation: size, motion and the guess decide."""
     choice: list[Candidate | None] = [None] * len(masks)
     for i in usable:
+
         def cost(uc: tuple[float, Candidate], i: int = i) -> float:
             u, c = uc
             if not guesses:
                 return u
             ang = min(float(_angle_deg(G @ c.bearing, masks[i].bearing)) for G in guesses)
             return u + max(0.0, ang - guess_margin_deg) / 10.0
+
         choice[i] = min(pools[i], key=cost)[1]
-    notes = notes + ["association from size and the initial guess only (objects seen in one "
-                     "direction): check the overlay"]
+    notes = [
+        *notes,
+        "association from size and the initial guess only (objects seen in one "
+        "direction): check the overlay",
+    ]
     return Association(choice, [float("nan")] * len(masks), None, 0.0, notes)
 
 

@@ -58,7 +58,7 @@ def in_view(
 
 @dataclass
 class Ground:
-    """The ground of one scan: a mask, the fitted plane n.p = d (n up) and point heights above it."""
+    """The ground of one scan: a mask, the fitted plane n.p = d (n up), heights above it."""
 
     mask: BoolArray
     normal: FloatArray
@@ -67,7 +67,10 @@ class Ground:
 
 
 def remove_ground(
-    points: FloatArray, cfg: ExtractionConfig, rng: np.random.Generator, candidates: BoolArray | None = None
+    points: FloatArray,
+    cfg: ExtractionConfig,
+    rng: np.random.Generator,
+    candidates: BoolArray | None = None,
 ) -> Ground:
     """RANSAC plane with a near-vertical normal, then per-cell height corrections for slopes."""
     n_pts = len(points)
@@ -149,7 +152,7 @@ def _range_image_components(
     p: FloatArray, beam: IntArray, geometry: ScanGeometry, cfg: ExtractionConfig
 ) -> IntArray:
     step = geometry.azimuth_step_rad
-    n_col = max(int(round(2 * np.pi / step)), 1)
+    n_col = max(round(2 * np.pi / step), 1)
     phase = np.nan_to_num(geometry.phase_rad, nan=0.0)
     az = np.arctan2(p[:, 1], p[:, 0])
     col = np.rint((az - phase[np.clip(beam, 0, len(phase) - 1)]) / step).astype(np.int64) % n_col
@@ -207,7 +210,9 @@ def _components(n: int, rows: IntArray, cols: IntArray) -> IntArray:
     return lab.astype(np.int64)
 
 
-def merge_fragments(points: FloatArray, labels: IntArray, max_gap_m: float, max_ratio: float) -> IntArray:
+def merge_fragments(
+    points: FloatArray, labels: IntArray, max_gap_m: float, max_ratio: float
+) -> IntArray:
     """Join small clusters to a bigger one they nearly touch (a car roof seen at a grazing angle
     leaves its own ring-shaped cluster: far from the next ring in range, close in 3D)."""
     valid = labels >= 0
@@ -222,7 +227,10 @@ def merge_fragments(points: FloatArray, labels: IntArray, max_gap_m: float, max_
         pts = points[out == lab]
         target = None
         for big_lab, big_n, tree in big_trees:
-            if n <= max_ratio * big_n and np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any():
+            if (
+                n <= max_ratio * big_n
+                and np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any()
+            ):
                 target = big_lab
                 break
         if target is None:

@@ -22,7 +22,7 @@ T_MIN = 1e-6
 
 @dataclass(frozen=True)
 class Plane:
-    """Infinite plane ``normal . x = offset`` (normal is normalised here), one-sided: hit from the front."""
+    """Infinite plane ``normal . x = offset`` (normal normalised here), hit from the front only."""
 
     normal: tuple[float, float, float]
     offset: float
@@ -75,7 +75,7 @@ class Box:
 
 @dataclass(frozen=True)
 class Cylinder:
-    """Finite capped cylinder from ``base`` (3,) along unit ``axis`` (3,) for ``length``, ``radius`` m."""
+    """Capped cylinder from ``base`` (3,) along unit ``axis`` (3,), ``length`` and ``radius`` m."""
 
     base: FloatArray
     axis: FloatArray
@@ -161,7 +161,7 @@ Primitive = Plane | Box | Cylinder | Ellipsoid
 
 @dataclass
 class Hits:
-    """First hits of a batch of rays: distance (N,), primitive index (N,; -1 = miss), normal (N, 3)."""
+    """First hits of rays: distance (N,), primitive index (N,; -1 = miss), normal (N, 3)."""
 
     t: FloatArray
     primitive: NDArray[np.int64]
@@ -216,10 +216,10 @@ class Scene:
 
     def instance_of(self, primitive_index: NDArray[np.int64]) -> NDArray[np.int64]:
         """Instance id per hit (-1 where the ray missed)."""
-        lut = np.asarray(self.instance + [-1], dtype=np.int64)
+        lut = np.asarray([*self.instance, -1], dtype=np.int64)
         return lut[primitive_index]
 
     def albedo_of(self, primitive_index: NDArray[np.int64]) -> FloatArray:
         """Albedo per hit (0 where the ray missed)."""
-        lut = np.asarray(self.albedo + [0.0], dtype=float)
+        lut = np.asarray([*self.albedo, 0.0], dtype=float)
         return lut[primitive_index]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -117,7 +118,7 @@ class ScenarioConfig:
     object_clouds: bool = False
     """Also write each target's own lidar points under data/objects/ (skips extraction)."""
 
-    def replace(self, **changes: object) -> ScenarioConfig:
+    def replace(self, **changes: Any) -> ScenarioConfig:
         return scenario_config(dataclasses.asdict(self) | changes)
 
 
@@ -165,7 +166,7 @@ def scenario_config(values: dict[str, object]) -> ScenarioConfig:
     vals = dict(values)
     for key in ("depth_range_m", "camera_offset_m", "camera_rpy_deg", "mount_jitter"):
         if key in vals:
-            vals[key] = tuple(float(v) for v in vals[key])  # type: ignore[union-attr]
+            vals[key] = tuple(float(v) for v in vals[key])  # type: ignore[attr-defined]
     cfg = ScenarioConfig(**vals)  # type: ignore[arg-type]
     if cfg.object not in shapes.SHAPES:
         raise ConfigError(
@@ -214,7 +215,7 @@ class Simulation:
         T_cam_lidar_init: (4, 4) the perturbed initial guess the scenario prescribes.
         labels: per frame stem, the instance id of every point of ``frame.cloud`` (-1 never occurs:
             every point is a hit); ``object_ids``: object name -> instance id.
-        T_world_lidar / T_world_objects: per frame stem, the robot's lidar pose and each object's pose.
+        T_world_lidar / T_world_objects: per frame stem, the lidar's pose and each object's.
     """
 
     config: ScenarioConfig

@@ -84,7 +84,7 @@ class LidarModel:
         return cls(tuple(sorted(el)), cols, **kwargs)  # type: ignore[arg-type]
 
     def ray_directions(self, azimuth_phase_rad: float) -> tuple[FloatArray, NDArray[np.uint16]]:
-        """Unit directions (B*C, 3) in the lidar frame, column-major, and their ring index (0 = lowest)."""
+        """Unit ray directions (B*C, 3) in the lidar frame, column-major, and their ring ids."""
         el = np.radians(np.asarray(self.elevations_deg))
         az = azimuth_phase_rad + 2 * np.pi * np.arange(self.n_columns) / self.n_columns
         E, A = np.meshgrid(el, az)  # (C, B)
@@ -175,7 +175,7 @@ def noisy_mask(
     """Segmentation-like mask errors: the outline moves by a smooth random field.
 
     The clean outline is shifted outwards by ``bias_px`` plus a Gaussian random field with standard
-    deviation ``boundary_noise_px`` and correlation length ``correlation_px`` (what a segmenter does:
+    deviation ``boundary_noise_px`` and correlation length ``correlation_px`` (as segmenters do:
     wobbly, locally consistent outlines rather than salt-and-pepper noise).
     """
     if boundary_noise_px <= 0 and bias_px == 0:

@@ -43,7 +43,7 @@ def _ell(
 
 
 def jackal(T_world_body: FloatArray, instance: int) -> Scene:
-    """A Clearpath-Jackal-sized UGV: 0.508 x 0.430 x 0.250 m body on four wheels, with a sensor mast."""
+    """A Clearpath-Jackal-sized UGV: 0.508 x 0.430 x 0.250 m body, four wheels, a sensor mast."""
     T = T_world_body
     s = Scene()
     s.add(_box(T, (0.0, 0.0, 0.185), (0.254, 0.215, 0.125)), instance, 0.25)

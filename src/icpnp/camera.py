@@ -313,13 +313,15 @@ class Camera:
         if not jacobian:
             return uv, valid, None
         assert Jd is not None
-        Kd = np.array([[K[0, 0], K[0, 1]], [0.0, K[1, 1]]])
-        Jxy = np.zeros((len(p), 2, 3))  # d(x, y)/d(X, Y, Z)
-        Jxy[:, 0, 0] = 1.0 / zs
-        Jxy[:, 1, 1] = 1.0 / zs
-        Jxy[:, 0, 2] = -xy[:, 0] / zs
-        Jxy[:, 1, 2] = -xy[:, 1] / zs
-        J = np.einsum("ij,njk,nkl->nil", Kd, Jd, Jxy)
+        # chain rule written out (3-operand einsum is slow): d(uv)/d(xd) @ d(xd)/d(xy) @ d(xy)/dP
+        inv_z = 1.0 / zs
+        A = np.empty((len(p), 2, 3))  # d(xd, yd)/d(X, Y, Z)
+        A[:, :, 0] = Jd[:, :, 0] * inv_z[:, None]
+        A[:, :, 1] = Jd[:, :, 1] * inv_z[:, None]
+        A[:, :, 2] = -(Jd[:, :, 0] * xy[:, 0:1] + Jd[:, :, 1] * xy[:, 1:2]) * inv_z[:, None]
+        J = np.empty_like(A)
+        J[:, 0] = K[0, 0] * A[:, 0] + K[0, 1] * A[:, 1]
+        J[:, 1] = K[1, 1] * A[:, 1]
         J[~valid] = 0.0
         return uv, valid, J
 

@@ -37,9 +37,13 @@ class SolverConfig:
     top_edge_weight: float = 1.0
     """Relative weight of top-of-column edges (coarse: ring spacing) versus left/right edges."""
     bottom_edges: bool = False
-    """Use the lowest hit of each column too (off: ground removal cuts objects' bottoms)."""
+    """Use the lowest return of each column as an edge too. Off: where an object stands on the
+    ground, its outline meets the ground behind its lowest return (measured: 3-4 px off on the
+    simulated robot), and ground removal takes an object's lowest returns."""
     interior_weight: float = 1.0
     """Weight of the 'object points project inside the mask' hinge term."""
+    max_interior_points: int = 1500
+    """The hinge uses at most this many of an observation's points (an even subsample)."""
     miss_weight: float = 1.0
     """Weight of the 'first ray past each edge projects outside the mask' hinge term."""
     midpoint_weight: float = 1.0

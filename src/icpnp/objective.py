@@ -51,6 +51,19 @@ def pose_jacobian(points_cam: FloatArray) -> FloatArray:
     return J
 
 
+def _subsample(points: FloatArray, n: int) -> FloatArray:
+    """At most n points, evenly spread over the input order (scan order: spread in space)."""
+    if len(points) <= n:
+        return points
+    return points[np.linspace(0, len(points) - 1, n).round().astype(np.int64)]
+
+
+def chain_pose(points_cam: FloatArray, a: FloatArray) -> FloatArray:
+    """Row vectors a (N, 3) times :func:`pose_jacobian` (N, 3, 6), in closed form: a . d(p)/dw is
+    p x a, and a . d(p)/dv is a."""
+    return np.concatenate([np.cross(points_cam, a), a], axis=1)
+
+
 @dataclass
 class Linearization:
     """Residuals r (K,), Jacobian J (K, 6) wrt the left perturbation, and the kind of each row."""
@@ -78,10 +91,10 @@ class SilhouetteObjective:
         self.camera = camera
         self.cfg = cfg
         self.coverage = coverage
-        self.P = np.concatenate([o.points_lidar for o in observations])
-        self.P_obs = np.concatenate(
-            [np.full(len(o.points_lidar), i) for i, o in enumerate(observations)]
-        )
+        # the inside-the-mask hinge is zero for nearly every point: an even subsample suffices
+        interior = [_subsample(o.points_lidar, cfg.max_interior_points) for o in observations]
+        self.P = np.concatenate(interior)
+        self.P_obs = np.concatenate([np.full(len(p), i) for i, p in enumerate(interior)])
         self.Q = np.concatenate([o.silhouette.points_lidar for o in observations])
         self.Q_anchor = np.concatenate([o.silhouette.anchor_lidar for o in observations])
         self.Q_miss = np.concatenate([o.silhouette.miss_lidar for o in observations])
@@ -171,8 +184,8 @@ class SilhouetteObjective:
         Jd = None
         if jacobian:
             assert Ju is not None
-            Juv = np.einsum("nij,njk->nik", Ju, pose_jacobian(pc))  # (N, 2, 6)
-            Jd = np.einsum("ni,nik->nk", grad, Juv)
+            a = grad[:, 0:1] * Ju[:, 0] + grad[:, 1:2] * Ju[:, 1]  # d(sdf)/d(point), (N, 3)
+            Jd = chain_pose(pc, a)
             Jd[~valid] = 0.0
         return d, uv, Jd, valid, cut
 
@@ -250,7 +263,7 @@ class SilhouetteObjective:
             rs.append((diff * w).ravel())
             if jacobian:
                 assert Ju is not None
-                Juv = np.einsum("nij,njk->nik", Ju[j], pose_jacobian(pc[j]))
+                Juv = np.stack([chain_pose(pc[j], Ju[j, 0]), chain_pose(pc[j], Ju[j, 1])], 1)
                 Js.append((Juv * w).reshape(-1, 6))
         if not rs:
             return np.zeros(0), (np.zeros((0, 6)) if jacobian else None)

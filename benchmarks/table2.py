@@ -68,10 +68,10 @@ def _truth_observations(s: Any) -> list[Any]:
     return out
 
 
-def run_trial(args: tuple[str, int, list[str]]) -> list[dict[str, Any]]:
+def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str, Any]]:
     """All methods on one simulated scene."""
-    scenario, seed, methods = args
-    s = simulate(named_scenario(scenario, images=False), seed=seed)
+    scenario, seed, methods, overrides = args
+    s = simulate(named_scenario(scenario, images=False, **overrides), seed=seed)
     obs = _truth_observations(s)
     pts = np.concatenate([o.points_lidar for o in obs])
     rows = []
@@ -119,9 +119,10 @@ def _precision_recall(s: Any, indices: dict[tuple[str, str], np.ndarray]) -> lis
             if idx is not None:
                 got[idx] = True
             tp = (got & truth).sum()
-            p.append(tp / max(got.sum(), 1))
+            if got.any():  # precision of what was found; a mask left without points: recall 0
+                p.append(tp / got.sum())
             r.append(tp / max(truth.sum(), 1))
-    return [float(np.mean(p)), float(np.mean(r))]
+    return [float(np.mean(p)) if p else float("nan"), float(np.mean(r))]
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -130,7 +131,9 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         rs = [r for r in rows if r["scenario"] == scenario and r["method"] == method]
         t = np.array([r["translation_m"] for r in rs])
         rot = np.array([r["rotation_deg"] for r in rs])
-        rpy = np.abs(np.array([r["rpy_deg"] for r in rs]))
+        conv = [r for r in rs if r["converged"]] or rs  # mean / max over the converged trials
+        tc = np.array([r["translation_m"] for r in conv])
+        rpy = np.abs(np.array([r["rpy_deg"] for r in conv]))
         out.append(
             {
                 "scenario": scenario,
@@ -139,12 +142,12 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "converged": float(np.mean([r["converged"] for r in rs])),
                 "median_rot_deg": float(np.median(rot)),
                 "median_trans_m": float(np.median(t)),
-                "mean_trans_m": float(t.mean()),
-                "max_trans_m": float(t.max()),
+                "mean_trans_m": float(tc.mean()),
+                "max_trans_m": float(tc.max()),
                 "mean_rpy_deg": rpy.mean(axis=0).tolist(),
                 "max_rpy_deg": rpy.max(axis=0).tolist(),
                 "median_abs_depth_m": float(np.median(np.abs([r["depth_error_m"] for r in rs]))),
-                "mean_pixel_px": float(np.mean([r["pixel_error_px"] for r in rs])),
+                "mean_pixel_px": float(np.mean([r["pixel_error_px"] for r in conv])),
                 "quality_pass": float(np.mean([r["quality_ok"] for r in rs])),
                 "median_seconds": float(np.median([r["seconds"] for r in rs])),
                 **(
@@ -163,8 +166,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def markdown(summary: list[dict[str, Any]]) -> str:
     head = (
-        "| scenario | method | converged | median rot | median trans | mean / max trans | "
-        "mean roll/pitch/yaw | max roll/pitch/yaw | median depth err | mean px err | s |"
+        "| scenario | method | converged | median rot | median trans | mean / max trans* | "
+        "mean roll/pitch/yaw* | max roll/pitch/yaw* | median depth err | mean px err* | s |"
     )
     lines = [head, "|" + "---|" * 11]
     for s in summary:
@@ -177,6 +180,7 @@ def markdown(summary: list[dict[str, Any]]) -> str:
             f"{100 * s['median_abs_depth_m']:.1f} cm | {s['mean_pixel_px']:.1f} | "
             f"{s['median_seconds']:.2f} |"
         )
+    lines.append("\n\\* over the converged trials (within 5 deg and 0.25 m); angles in deg.")
     return "\n".join(lines)
 
 
@@ -189,10 +193,18 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--first-seed", type=int, default=1000)
     ap.add_argument("--methods", nargs="+", default=None, choices=METHODS)
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        help="scenario option key=value (repeatable), e.g. --set n_frames=4",
+    )
     ap.add_argument("--workers", type=int, default=max(mp.cpu_count(), 1))
     ap.add_argument("--out", type=Path, default=Path("bench_out/table2.json"))
     a = ap.parse_args()
     scenarios = SCENARIOS if a.all else (a.scenario,)
+    overrides = {k: json.loads(v) for k, v in (o.split("=", 1) for o in a.overrides)}
     jobs = []
     for sc in scenarios:
         methods = a.methods or (
@@ -200,11 +212,14 @@ def main() -> None:
             if sc == "paper"
             else ["default", "default-raw", "closest", "closest-affine"]
         )
-        jobs += [(sc, a.first_seed + k, methods) for k in range(a.trials)]
+        jobs += [(sc, a.first_seed + k, methods, overrides) for k in range(a.trials)]
     t0 = time.perf_counter()
     with mp.Pool(a.workers) as pool:
         rows = [r for rs in pool.imap_unordered(run_trial, jobs) for r in rs]
     rows.sort(key=lambda r: (r["scenario"], r["method"], r["seed"]))
+    if overrides:
+        for r in rows:
+            r["scenario"] += " " + " ".join(f"{k}={v}" for k, v in overrides.items())
     summary = summarize(rows)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps({"summary": summary, "trials": rows}, indent=1))

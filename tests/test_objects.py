@@ -17,8 +17,8 @@ def _precision_recall(s, indices):
         for name in f.masks:
             truth = s.labels[f.stem] == s.object_ids[name]
             idx = indices.get((f.stem, name))
-            if idx is None:
-                out[(f.stem, name)] = (0.0, 0.0)
+            if idx is None:  # not found: no precision to speak of, zero recall
+                out[(f.stem, name)] = (float("nan"), 0.0)
                 continue
             got = np.zeros(len(truth), bool)
             got[idx] = True
@@ -46,7 +46,7 @@ def test_extraction_precision_and_recall(scenario, overrides):
         s = sim(scenario, seed, **overrides)
         res = calibrate(s.dataset, s.T_cam_lidar_init)
         pr = _precision_recall(s, res.object_indices)
-        prec = np.mean([p for p, _ in pr.values()])
+        prec = np.nanmean([p for p, _ in pr.values()])
         rec = np.mean([r for _, r in pr.values()])
         assert prec >= 0.95 and rec >= 0.90, f"seed {seed}: {pr}"
 

@@ -115,33 +115,34 @@ def _refine(
     margins = [cfg.extraction.refine_margin_px]
     if not result.quality_ok and np.isfinite(rms_px):
         margins.insert(0, float(np.clip(3.0 * rms_px, 6.0, 40.0)))
-    base = {k: v.copy() for k, v in extraction.indices.items()}
+    base = extraction.snapshot()  # every round re-selects from the original clusters
     for margin in margins:
-        saved = (dict(extraction.indices), dict(extraction.clouds))
-        extraction.indices = dict(base)  # always re-select from the original clusters
-        extraction.clouds = {k: c for k, c in saved[1].items()}
-        if not refine_with_extrinsic(
+        kept = extraction.snapshot()
+        extraction.restore(base)
+        changed = refine_with_extrinsic(
             extraction, dataset, result.T_cam_lidar, cfg.extraction, margin_px=margin
-        ):
-            extraction.indices, extraction.clouds = saved
-            continue
-        try:
-            refined = solve(
-                dataset_observations(dataset, cfg, extraction),
-                dataset.camera,
-                result.T_cam_lidar,
-                method,
-                start="given",
-                config=cfg,
-            )
-        except CalibrationError:
-            extraction.indices, extraction.clouds = saved
-            continue
-        if (refined.quality_ok, -_edge_ratio(refined)) >= (result.quality_ok, -_edge_ratio(result)):
+        )
+        refined = None
+        if changed:
+            try:
+                refined = solve(
+                    dataset_observations(dataset, cfg, extraction),
+                    dataset.camera,
+                    result.T_cam_lidar,
+                    method,
+                    start="given",
+                    config=cfg,
+                )
+            except CalibrationError:
+                refined = None
+        better = refined is not None and (
+            (refined.quality_ok, -_edge_ratio(refined)) >= (result.quality_ok, -_edge_ratio(result))
+        )
+        if better and refined is not None:
             refined.T_init, refined.start = result.T_init, result.start
             result = refined
         else:
-            extraction.indices, extraction.clouds = saved
+            extraction.restore(kept)
     return result
 
 

@@ -92,7 +92,7 @@ class QualityConfig:
 class ExtractionConfig:
     """Finding each masked object's points in whole lidar scans (Sec. 3.4 of the paper)."""
 
-    view_margin_deg: float = 70.0
+    view_margin_deg: float = 80.0
     """In-view cut: keep points within the camera's half field of view plus this margin around
     the guessed optical axis (45 deg on each of roll, pitch and yaw, the paper's initial error,
     tilts the optical axis by up to 65 deg)."""

@@ -62,8 +62,19 @@ def closest_pairs(
 
 
 def closest_cost(observations: list[Observation], camera: Camera, T: FloatArray) -> float:
-    """The paper's alignment cost of an estimate (mean pixel distance of points to the mask)."""
-    return closest_pairs(observations, camera, T, affine=False)[2]
+    """The paper's alignment cost of an estimate (mean pixel distance of points to the mask),
+    counting points that do not project (behind the camera) as the image diagonal, so that a
+    start which loses the object does not look good."""
+    diag = float(np.hypot(camera.width, camera.height))
+    total, n = 0.0, 0
+    for o in observations:
+        uv, valid = camera.project(transform_points(T, o.points_lidar))
+        d = np.full(len(uv), diag)
+        if valid.any():
+            d[valid] = np.minimum(np.maximum(o.field.signed_distance(uv[valid])[0], 0.0), diag)
+        total += float(d.sum())
+        n += len(d)
+    return total / max(n, 1)
 
 
 def solve_closest(

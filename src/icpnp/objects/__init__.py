@@ -74,6 +74,21 @@ class Extraction:
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
+    def snapshot(self) -> tuple[dict, dict, dict, list[str], bool]:  # type: ignore[type-arg]
+        """The mutable selection (indices, clouds, dropped, warnings, refined), for restore()."""
+        return (
+            dict(self.indices),
+            dict(self.clouds),
+            dict(self.dropped),
+            list(self.warnings),
+            self.refined,
+        )
+
+    def restore(self, snap: tuple[dict, dict, dict, list[str], bool]) -> None:  # type: ignore[type-arg]
+        """Go back to a :meth:`snapshot`."""
+        self.indices, self.clouds, self.dropped = dict(snap[0]), dict(snap[1]), dict(snap[2])
+        self.warnings, self.refined = list(snap[3]), snap[4]
+
     def summary(self) -> dict[str, object]:
         """Plain-Python summary for report.json."""
         return {
@@ -353,6 +368,21 @@ def refine_with_extrinsic(
     k = int(np.ceil(cfg.refine_margin_px if margin_px is None else margin_px))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     changed = 0
+    for key in list(ext.dropped):  # masks no cluster fitted: try again with the calibration
+        seed_idx = _mask_cluster(
+            frames[key[0]],
+            ext.segmentation[key[0]],
+            key[1],
+            camera,
+            T_cam_lidar,
+            cfg.min_cluster_points,
+        )
+        if seed_idx is not None:
+            ext.indices[key] = seed_idx
+            del ext.dropped[key]
+            ext.warnings.append(
+                f"{key[0]}/{key[1]}: object points found again with the calibration"
+            )
     for key, idx in list(ext.indices.items()):
         f, seg = frames[key[0]], ext.segmentation[key[0]]
         m8 = f.masks[key[1]].astype(np.uint8)
@@ -377,6 +407,23 @@ def refine_with_extrinsic(
             ext.clouds[key] = f.cloud.select(new)
     ext.refined = changed > 0
     return changed
+
+
+def _mask_cluster(
+    frame: Frame, seg: FrameSegmentation, name: str, camera: Camera, T: FloatArray, min_points: int
+) -> NDArray[np.int64] | None:
+    """The cluster with most points projecting into the mask, restricted to those points."""
+    uv, ok = camera.project(transform_points(T, frame.cloud.points))
+    ok &= camera.in_image(uv) & (seg.labels >= 0)
+    px = np.rint(uv[ok]).astype(np.int64)
+    inside = np.zeros(len(uv), bool)
+    inside[np.nonzero(ok)[0]] = frame.masks[name][px[:, 1], px[:, 0]]
+    if inside.sum() < min_points:
+        return None
+    labels, counts = np.unique(seg.labels[inside], return_counts=True)
+    best = labels[np.argmax(counts)]
+    idx = np.nonzero(inside & (seg.labels == best))[0]
+    return idx if len(idx) >= min_points else None
 
 
 def _visible(

@@ -29,6 +29,8 @@ FloatArray = NDArray[np.float64]
 
 BEARING_SIGMA_DEG = 3.0
 """Scale of bearing misfits in the association score."""
+MISSING_COST = 20.0
+"""Score of leaving a mask without a cluster (a misfit of ~4.5 sigma costs as much)."""
 
 
 @dataclass
@@ -154,7 +156,9 @@ def associate(
                 if id(c) not in taken
             ]
             if opts:
-                choice[i] = min(opts, key=lambda o: o[0])[1]
+                cost, c = min(opts, key=lambda o: o[0])
+                if cost < MISSING_COST:  # a bad fit costs more than leaving the mask unmatched
+                    choice[i] = c
         cand = _score(masks, choice, pools, cam_b, guesses, guess_margin_deg)
         if best is None or cand.score < best.score:
             best = cand
@@ -189,7 +193,7 @@ def _score(
         + size
         + shape
         + _prior(R, guesses, guess_margin_deg)
-        + 20.0 * (len(masks) - len(used))
+        + MISSING_COST * (len(masks) - len(used))
     )
     misfit = [float("nan")] * len(masks)
     for k, i in enumerate(used):
@@ -214,14 +218,59 @@ def _shape_cost(c: Candidate, m: MaskSummary, R: FloatArray) -> float:
     return float(cost)
 
 
+def fit_bearings(
+    centroids_lidar: FloatArray, bearings_cam: FloatArray, weights: FloatArray, R0: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Rotation R_cam_lidar and camera centre c (lidar frame) that best align the directions
+    from c to the object centroids with the masks' mean rays (needs >= 3 observations).
+
+    Near objects are seen from the lidar and the camera under bearings that differ by the
+    parallax of their offset (7 deg at 2 m for a 0.25 m offset); fitting c removes it.
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    sw = np.sqrt(weights)[:, None]
+
+    def res(x: FloatArray) -> FloatArray:
+        R = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        d = centroids_lidar - x[3:]
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        return ((d @ R.T - bearings_cam) * sw).ravel()
+
+    # a weak prior keeps c near the lidar when the geometry cannot tell (1 m scale)
+    def res_prior(x: FloatArray) -> FloatArray:
+        return np.concatenate([res(x), 0.01 * x[3:]])
+
+    sol = least_squares(res_prior, np.zeros(6), method="lm")
+    R = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R0
+    return R, sol.x[3:]
+
+
+def _misfits(used: list[int], a: Association, masks: list[MaskSummary], cam_b: FloatArray) -> None:
+    """Refit rotation (and camera centre, with enough observations) and update the misfits."""
+    lid = np.array([a.choice[i].bearing for i in used])  # type: ignore[union-attr]
+    w = np.array([1.0 / _sigma_deg(masks[i]) ** 2 for i in used])
+    R = kabsch(lid, cam_b[used], w)
+    if len(used) >= 4:
+        cen = np.array([a.choice[i].centroid for i in used])  # type: ignore[union-attr]
+        R, c = fit_bearings(cen, cam_b[used], w, R)
+        d = cen - c
+        lid = d / np.linalg.norm(d, axis=1, keepdims=True)
+    a.R_cam_lidar = R
+    mis = _angle_deg(lid @ R.T, cam_b[used])
+    for k, i in enumerate(used):
+        a.misfit_deg[i] = float(mis[k])
+
+
 def _drop_misfits(
     masks: list[MaskSummary], a: Association, max_misfit_deg: float, cam_b: FloatArray
 ) -> Association:
     """Drop observations whose bearing does not fit the common rotation, worst first."""
-    while True:
-        used = [i for i, c in enumerate(a.choice) if c is not None]
-        if len(used) < 3:
-            break
+    used = [i for i, c in enumerate(a.choice) if c is not None]
+    if len(used) >= 3:
+        _misfits(used, a, masks, cam_b)
+    while len(used) >= 3:
 
         def excess(i: int) -> float:
             return a.misfit_deg[i] - max_misfit_deg * _sigma_deg(masks[i]) / BEARING_SIGMA_DEG
@@ -236,12 +285,7 @@ def _drop_misfits(
         a.choice[worst] = None
         a.misfit_deg[worst] = float("nan")
         used.remove(worst)
-        lid = np.array([a.choice[i].bearing for i in used])  # type: ignore[union-attr]
-        w = np.array([1.0 / _sigma_deg(masks[i]) ** 2 for i in used])
-        a.R_cam_lidar = kabsch(lid, cam_b[used], w)
-        mis = _angle_deg(lid @ a.R_cam_lidar.T, cam_b[used])
-        for k, i in enumerate(used):
-            a.misfit_deg[i] = float(mis[k])
+        _misfits(used, a, masks, cam_b)
     return a
 
 

@@ -36,9 +36,11 @@ def in_view(
 ) -> BoolArray:
     """Points that can be in the camera's view under any of the guessed T_cam_lidar.
 
-    A point is kept when the angle between its direction from the guessed camera centre and the
-    guessed optical axis is at most the camera's half field of view plus ``view_margin_deg``.
-    An empty ``guesses`` list keeps every point in range.
+    A point is kept when the angle between its direction from the lidar and the guessed optical
+    axis is at most the camera's half field of view plus ``view_margin_deg``. Directions are taken
+    from the lidar, not from the guessed camera centre: a guess 0.5 m off on each axis would turn
+    the directions to an object 2 m away by 25 deg. An empty ``guesses`` list keeps every point
+    in range.
     """
     r = np.linalg.norm(points, axis=1)
     keep = (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
@@ -49,9 +51,7 @@ def in_view(
     seen = np.zeros(len(points), dtype=bool)
     for T in guesses:
         axis = T[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-        center = -T[:3, :3].T @ T[:3, 3]
-        d = points - center
-        cos = (d @ axis) / np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        cos = (points @ axis) / np.maximum(r, 1e-9)
         seen |= cos >= cos_lim
     return keep & seen
 

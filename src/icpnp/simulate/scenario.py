@@ -80,6 +80,8 @@ class ScenarioConfig:
     """Targets stay put (only meaningful with a moving observer: a parked car seen twice)."""
     lidar: str = "os1-32"
     """Beam layout: os1-16, vlp-16, os1-32, vlp-32c (non-uniform), hdl-64, os1-64, os1-128."""
+    lidar_columns: int = 0
+    """Columns per revolution (0: the preset's, e.g. 1024 for os1-*)."""
     lidar_height_m: float = 0.75
     """Height of the lidar above the ground."""
     range_noise_m: float = 0.015
@@ -310,6 +312,8 @@ def _lidar(config: ScenarioConfig, rng: np.random.Generator) -> sensors.LidarMod
     base = sensors.LidarModel.preset(config.lidar)
     step = 2 * np.pi / base.n_columns
     offsets = rng.uniform(0.0, config.azimuth_stagger, len(base.elevations_deg)) * step
+    if config.lidar_columns:
+        base = dataclasses.replace(base, n_columns=int(config.lidar_columns))
     return dataclasses.replace(
         base,
         range_noise_m=config.range_noise_m,

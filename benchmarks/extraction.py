@@ -1,0 +1,130 @@
+"""Object extraction from raw scans: precision and recall against the simulator's labels, and
+time per stage, with the scaling to large scans.
+
+Usage::
+
+    python benchmarks/extraction.py --seeds 30            # precision / recall table
+    python benchmarks/extraction.py --timing              # time per stage, 18k to 262k points
+
+Precision/recall are measured twice: on the extraction alone (association of clusters to masks,
+from an initial guess 45 deg / 0.5 m off), and on the object points a full ``calibrate`` ends
+with (extraction, calibration, then the mask-and-visibility refinement).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from typing import Any
+
+import numpy as np
+
+from icpnp.calibrate import calibrate
+from icpnp.objects import extract_objects
+from icpnp.simulate import named_scenario, simulate
+
+CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "paper (os1-32)": ("paper", {}),
+    "paper, 16 beams": ("paper", {"lidar": "os1-16"}),
+    "paper, 64 beams": ("paper", {"lidar": "os1-64"}),
+    "paper, 128 beams": ("paper", {"lidar": "os1-128"}),
+    "paper, vlp-32c (non-uniform)": ("paper", {"lidar": "vlp-32c"}),
+    "8 frames, 2-6 m": ("spread", {}),
+    "car among cars (hdl-64)": ("car", {}),
+    "parked car, moving observer": ("car", {"observer_step_m": 1.0, "object_static": True}),
+    "person": ("person", {}),
+    "3 objects per frame": ("multi", {"n_objects": 3}),
+}
+
+
+def _pr(s: Any, indices: dict[tuple[str, str], np.ndarray]) -> tuple[float, float]:
+    p, r = [], []
+    for f in s.dataset.frames:
+        for name in f.masks:
+            truth = s.labels[f.stem] == s.object_ids[name]
+            got = np.zeros(len(truth), bool)
+            idx = indices.get((f.stem, name))
+            if idx is not None:
+                got[idx] = True
+            tp = (got & truth).sum()
+            if got.any():  # precision of what was found; a mask left without points: recall 0
+                p.append(tp / got.sum())
+            r.append(tp / max(truth.sum(), 1))
+    return (float(np.mean(p)) if p else float("nan")), float(np.mean(r))
+
+
+def trial(args: tuple[str, int]) -> tuple[str, float, float, float, float, float]:
+    case, seed = args
+    scenario, kw = CASES[case]
+    s = simulate(named_scenario(scenario, images=False, **kw), seed=seed)
+    t0 = time.perf_counter()
+    ext = extract_objects(s.dataset, s.T_cam_lidar_init)
+    dt = time.perf_counter() - t0
+    p0, r0 = _pr(s, ext.indices)
+    res = calibrate(s.dataset, s.T_cam_lidar_init)
+    p1, r1 = _pr(s, res.object_indices)
+    return case, p0, r0, p1, r1, dt
+
+
+def precision_recall(seeds: int, workers: int) -> None:
+    jobs = [(c, 3000 + k) for c in CASES for k in range(seeds)]
+    with mp.Pool(workers) as pool:
+        rows = list(pool.imap_unordered(trial, jobs))
+    print("| case | extraction precision / recall | after calibrate | worst trial (after) |")
+    print("|---|---|---|---|")
+    for c in CASES:
+        R = np.array([r[1:5] for r in rows if r[0] == c])
+        worst = R[np.argmin(R[:, 2] + R[:, 3])]
+        print(
+            f"| {c} | {100 * R[:, 0].mean():.1f}% / {100 * R[:, 1].mean():.1f}% | "
+            f"{100 * R[:, 2].mean():.1f}% / {100 * R[:, 3].mean():.1f}% | "
+            f"{100 * worst[2]:.0f}% / {100 * worst[3]:.0f}% |"
+        )
+    print(f"\n{seeds} seeds per case")
+
+
+def timing(repeats: int) -> None:
+    print("| lidar | points per scan | segment (both scans) | motion | associate | total |")
+    print("|---|---|---|---|---|---|")
+    for lidar, columns in [
+        ("os1-32", 0),
+        ("os1-64", 0),
+        ("hdl-64", 0),
+        ("os1-128", 0),
+        ("os1-128", 2048),
+    ]:
+        s = simulate(
+            named_scenario("paper", images=False, lidar=lidar, lidar_columns=columns, n_trees=12),
+            seed=1,
+        )
+        n = int(np.mean([len(f.cloud) for f in s.dataset.frames]))
+        times = []
+        for _ in range(repeats):
+            ext = extract_objects(s.dataset, s.T_cam_lidar_init)
+            times.append(ext.timings_s)
+        med = {k: 1e3 * float(np.median([t[k] for t in times])) for k in times[0]}
+        label = f"{lidar} x {columns} columns" if columns else lidar
+        print(
+            f"| {label} | {n:,} | {med['segment']:.0f} ms | {med['motion']:.0f} ms | "
+            f"{med['associate']:.0f} ms | {sum(med.values()):.0f} ms |"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--timing", action="store_true")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--workers", type=int, default=max(mp.cpu_count(), 1))
+    a = ap.parse_args()
+    if a.timing:
+        timing(a.repeats)
+    else:
+        precision_recall(a.seeds, a.workers)
+
+
+if __name__ == "__main__":
+    main()

@@ -12,6 +12,7 @@ import pytest
 from icpnp.camera import Camera
 from icpnp.errors import ConfigError
 from icpnp.geometry import R_from_rpy_deg, invert_T, make_T, pose_error, transform_points
+from icpnp.matching import MaskField
 from icpnp.simulate import (
     SCENARIOS,
     ScenarioConfig,
@@ -111,15 +112,14 @@ def test_true_object_points_land_in_the_rendered_mask(name: str, seed: int) -> N
         for obj, mask in f.masks.items():
             pts = s.object_points(f.stem, obj)
             assert len(pts) >= 10, (f.stem, obj)
-            valid, inside = _in_mask(mask, s.dataset.camera, s.T_cam_lidar_true, pts)
-            # one pixel of slack for edge points rounding to the pixel just outside the outline
-            grown = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-            _, near = _in_mask(grown, s.dataset.camera, s.T_cam_lidar_true, pts[valid])
+            valid, _ = _in_mask(mask, s.dataset.camera, s.T_cam_lidar_true, pts)
+            uv, _ = s.dataset.camera.project(transform_points(s.T_cam_lidar_true, pts[valid]))
+            sdf, _ = MaskField.from_mask(mask).signed_distance(uv)
             n_total += int(valid.sum())
-            n_inside += int(inside.sum())
-            n_near += int(near.sum())
-    # measured: 98.1-100 % strictly inside (97.1 % for fisheye seed 2), every point within 1 px
-    assert n_inside >= 0.97 * n_total, (n_inside, n_total)
+            # inside the rendered outline, which is exact to the pixel grid (half a pixel)
+            n_inside += int((sdf <= 0.5).sum())
+            n_near += int((sdf <= 1.0).sum())
+    assert n_inside >= 0.98 * n_total, (n_inside, n_total)
     assert n_near >= 0.995 * n_total, (n_near, n_total)
     # ... which a 1-degree error in the extrinsic would not give
     T_off = s.T_cam_lidar_true @ make_T(R_from_rpy_deg([0.0, 0.0, 1.0]), np.zeros(3))

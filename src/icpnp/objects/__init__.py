@@ -30,6 +30,11 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
+Key = tuple[str, str]
+Snapshot = tuple[
+    dict[Key, NDArray[np.int64]], dict[Key, PointCloud], dict[Key, str], list[str], bool
+]
+
 STATIC_MATCH_FRACTION = 0.7
 """Scans whose static points mostly coincide come from a robot that did not move."""
 
@@ -74,7 +79,7 @@ class Extraction:
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
-    def snapshot(self) -> tuple[dict, dict, dict, list[str], bool]:  # type: ignore[type-arg]
+    def snapshot(self) -> Snapshot:
         """The mutable selection (indices, clouds, dropped, warnings, refined), for restore()."""
         return (
             dict(self.indices),
@@ -84,7 +89,7 @@ class Extraction:
             self.refined,
         )
 
-    def restore(self, snap: tuple[dict, dict, dict, list[str], bool]) -> None:  # type: ignore[type-arg]
+    def restore(self, snap: Snapshot) -> None:
         """Go back to a :meth:`snapshot`."""
         self.indices, self.clouds, self.dropped = dict(snap[0]), dict(snap[1]), dict(snap[2])
         self.warnings, self.refined = list(snap[3]), snap[4]

@@ -361,6 +361,11 @@ def demo(
     except IcpnpError as err:
         _fail(str(err))
     _print_result(result, out / "result")
+    typer.echo(
+        "two frames of a 0.5 m robot determine the extrinsic only to about a degree: the sigmas "
+        "above say how far to trust this run, benchmarks/table2.py measures the spread over many "
+        "trials, and frames at more distances tighten it"
+    )
     init_err = table2_metrics(result.T_init, sim.T_cam_lidar_true)
     typer.echo(
         f"initial guess was {init_err['rotation_deg']:.1f} deg and "

@@ -40,7 +40,6 @@ class MaskField:
         sdf_px: (H, W) float32 signed distance to the outline, pixels: < 0 inside, > 0 outside,
             0 on the outline, which lies half-way between an object pixel centre and a background
             pixel centre.
-        grad: (H, W, 2) float32 d(sdf)/du, d(sdf)/dv.
         nearest_uv: (H, W, 2) int32 (u, v) of the closest mask pixel of every pixel (itself inside).
         pixels_uv: (M, 2) float64 the mask pixels.
         centroid_uv: (2,) mask centroid; area_px: number of mask pixels.
@@ -50,7 +49,6 @@ class MaskField:
 
     mask: NDArray[np.bool_]
     sdf_px: NDArray[np.float32]
-    grad: NDArray[np.float32]
     nearest_uv: NDArray[np.int32]
     pixels_uv: FloatArray
     centroid_uv: FloatArray
@@ -71,8 +69,6 @@ class MaskField:
         d_out, idx = distance_transform_edt(~m, return_indices=True)
         d_in = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         sdf = np.where(m, -(d_in - 0.5), d_out - 0.5).astype(np.float32)
-        gv, gu = np.gradient(sdf)
-        grad = np.stack([gu, gv], axis=-1).astype(np.float32)
         vv, uu = np.nonzero(m)
         nearest = np.stack([idx[1], idx[0]], axis=-1).astype(np.int32)
         pixels = np.stack([uu, vv], axis=1).astype(float)
@@ -86,7 +82,7 @@ class MaskField:
             cut = d_cut <= CUT_MARGIN_PX
         else:
             cut = np.zeros_like(m)
-        return cls(m, sdf, grad, nearest, pixels, pixels.mean(axis=0), len(pixels), cut)
+        return cls(m, sdf, nearest, pixels, pixels.mean(axis=0), len(pixels), cut)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -121,7 +117,8 @@ class MaskField:
         return out | beyond
 
     def signed_distance(self, uv_px: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Signed distance (N,) to the outline and its gradient (N, 2), bilinear in the tables.
+        """Signed distance (N,) to the outline and its gradient (N, 2): bilinear in the table, and
+        the exact derivative of that interpolant.
 
         Off the image the field is continued by the distance to the image border (so that points
         far outside are still pulled in along a sensible direction).
@@ -133,18 +130,18 @@ class MaskField:
         a = (c[:, 0] - u0)[:, None]
         b = (c[:, 1] - v0)[:, None]
 
-        def lerp(img: NDArray[np.float32]) -> FloatArray:
-            i00 = img[v0, u0].astype(float)
-            i01 = img[v0, u0 + 1].astype(float)
-            i10 = img[v0 + 1, u0].astype(float)
-            i11 = img[v0 + 1, u0 + 1].astype(float)
-            if i00.ndim == 1:
-                aa, bb = a[:, 0], b[:, 0]
-                return (1 - bb) * ((1 - aa) * i00 + aa * i01) + bb * ((1 - aa) * i10 + aa * i11)
-            return (1 - b) * ((1 - a) * i00 + a * i01) + b * ((1 - a) * i10 + a * i11)
-
-        d = lerp(self.sdf_px)
-        g = lerp(self.grad)
+        img = self.sdf_px
+        i00 = img[v0, u0].astype(float)
+        i01 = img[v0, u0 + 1].astype(float)
+        i10 = img[v0 + 1, u0].astype(float)
+        i11 = img[v0 + 1, u0 + 1].astype(float)
+        aa, bb = a[:, 0], b[:, 0]
+        d = (1 - bb) * ((1 - aa) * i00 + aa * i01) + bb * ((1 - aa) * i10 + aa * i11)
+        # the exact derivative of the bilinear interpolant (consistent with d for the solver)
+        g = np.stack(
+            [(1 - bb) * (i01 - i00) + bb * (i11 - i10), (1 - aa) * (i10 - i00) + aa * (i11 - i01)],
+            axis=1,
+        )
         off = uv_px - c
         off_n = np.linalg.norm(off, axis=1)
         outside = off_n > 0

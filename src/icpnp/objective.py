@@ -307,11 +307,6 @@ def _neighbours(
     return prev, np.minimum(rho, 0.98)
 
 
-def huber_weights(r: FloatArray, k: float) -> tuple[FloatArray, float]:
-    """IRLS weights and cost of the Huber loss (see :func:`robust_weights`)."""
-    return robust_weights(r, k, "huber")
-
-
 @dataclass
 class LMResult:
     """Outcome of :func:`levenberg_marquardt`."""

@@ -199,24 +199,27 @@ def uncertainty(
 
 
 def geometry_warnings(u: Uncertainty, cfg: QualityConfig) -> list[str]:
-    """Plain-language warnings when the data leave some direction poorly determined."""
-    out = []
-    cam_axes = ("sideways (camera x)", "vertically (camera y)", "along the optical axis (camera z)")
-    for k, s in enumerate(u.sigma_cam_xyz_m):
-        if s > cfg.max_sigma_translation_m:
-            hint = (
-                "add frames with the object at other distances"
-                if k == 2
-                else "add frames with the object elsewhere in the image"
-            )
-            out.append(
-                f"weak geometry: translation {cam_axes[k]} is poorly determined "
-                f"(sigma {100 * s:.1f} cm); {hint}"
-            )
-    for k, s in enumerate(u.sigma_rpy_deg):
-        if s > cfg.max_sigma_rotation_deg:
-            out.append(
-                f"weak geometry: {_NAMES[k]} is poorly determined (sigma {s:.2f} deg); "
-                "add frames with the object in other parts of the image and at other distances"
-            )
-    return out
+    """One plain-language warning when the data leave some directions poorly determined, with
+    what to record to fix it."""
+    weak = [
+        f"{_NAMES[k]} {s:.2f} deg"
+        for k, s in enumerate(u.sigma_rpy_deg)
+        if s > cfg.max_sigma_rotation_deg
+    ]
+    cam_axes = ("camera x (sideways)", "camera y (vertical)", "camera z (depth)")
+    weak += [
+        f"{cam_axes[k]} {100 * s:.1f} cm"
+        for k, s in enumerate(u.sigma_cam_xyz_m)
+        if s > cfg.max_sigma_translation_m
+    ]
+    if not weak:
+        return []
+    coef = float(u.strongest_correlation["coefficient"])  # type: ignore[arg-type]
+    names = [str(n) for n in u.strongest_correlation["between"]]  # type: ignore[attr-defined]
+    coupled = ""
+    if abs(coef) > 0.95:
+        coupled = f"; {names[0]} and {names[1]} are nearly interchangeable ({coef:+.3f})"
+    return [
+        "weak geometry: sigma " + ", ".join(weak) + coupled + ". Add frames with the object at "
+        "other distances and in other parts of the image (or several objects)"
+    ]

@@ -398,7 +398,9 @@ def refine_with_extrinsic(
         px[ok] = np.rint(uv[ok]).astype(np.int64)
         in_dil = ok & dil[px[:, 1], px[:, 0]]
         in_ero = ok & ero[px[:, 1], px[:, 0]]
-        own = idx[in_dil[idx]]
+        # the cluster's points beyond an image border the mask touches cannot be judged: keep
+        beyond = ~ok & _beyond_touched_border(uv, f.masks[key[1]])
+        own = idx[in_dil[idx] | beyond[idx]]
         if len(own) < cfg.min_cluster_points:
             continue
         r = np.linalg.norm(f.cloud.points, axis=1)
@@ -412,6 +414,18 @@ def refine_with_extrinsic(
             ext.clouds[key] = f.cloud.select(new)
     ext.refined = changed > 0
     return changed
+
+
+def _beyond_touched_border(uv: FloatArray, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Pixels off the image (or NaN) past a side of the image that the mask touches."""
+    h, w = mask.shape
+    u, v = np.nan_to_num(uv[:, 0], nan=-1e9), np.nan_to_num(uv[:, 1], nan=-1e9)
+    return (
+        ((u < -0.5) & bool(mask[:, 0].any()))
+        | ((u > w - 0.5) & bool(mask[:, -1].any()))
+        | ((v < -0.5) & bool(mask[0].any()))
+        | ((v > h - 0.5) & bool(mask[-1].any()))
+    )
 
 
 def _mask_cluster(

@@ -58,15 +58,35 @@ class ScanGeometry:
         if len(p) < 10:
             return cls(np.zeros(0), DEFAULT_STEP_RAD, np.zeros(0))
         el = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
+        az = np.arctan2(p[:, 1], p[:, 0])
         ring = cloud.field("ring")
         labels = ring.astype(np.int64) if ring is not None else cluster_rings(el)
-        ids = np.unique(labels)
-        elev = np.array([np.median(el[labels == r]) for r in ids])
-        step = azimuth_step(p, labels)
-        az = np.arctan2(p[:, 1], p[:, 0])
-        phase = np.array([beam_phase(az[labels == r], step) for r in ids])
-        order = np.argsort(elev)
-        return cls(elev[order], step, phase[order])
+        # one sort by (ring, azimuth) serves the per-ring medians, steps and phases
+        order = np.lexsort((az, labels))
+        lab, a_s = labels[order], az[order]
+        starts = np.r_[0, np.nonzero(lab[1:] != lab[:-1])[0] + 1]
+        counts = np.diff(np.r_[starts, len(order)])
+        e_ord = el[order]
+        elev = np.array(
+            [np.median(e_ord[s0 : s0 + n]) for s0, n in zip(starts, counts, strict=True)]
+        )
+        same = lab[1:] == lab[:-1]
+        d = np.diff(a_s)[same]
+        d = d[d > 1e-7]
+        step = float(np.median(d)) if len(d) else DEFAULT_STEP_RAD
+        z = np.exp(2j * np.pi * az / step)
+        ring_of = np.searchsorted(lab[starts], labels)
+        zsum = np.bincount(ring_of, weights=z.real, minlength=len(starts)) + 1j * np.bincount(
+            ring_of, weights=z.imag, minlength=len(starts)
+        )
+        zmean = zsum / np.maximum(counts, 1)
+        phase = np.where(
+            (counts >= 3) & (np.abs(zmean) >= 0.5),
+            (np.angle(zmean) / (2 * np.pi)) % 1.0 * step,
+            np.nan,
+        )
+        srt = np.argsort(elev)
+        return cls(elev[srt], step, phase[srt])
 
 
 def cluster_rings(elevation_rad: FloatArray, gap_rad: float = RING_GAP_RAD) -> IntArray:

@@ -24,6 +24,8 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
 
+RANSAC_PLANES = 150
+"""Ground-plane hypotheses tried (all scored at once)."""
 REGROW_RADIUS_M = 0.15
 """Near-ground points within this distance of an object's points are given back to it."""
 
@@ -80,21 +82,23 @@ def remove_ground(
     sub = points[rng.choice(pool, size=min(len(pool), 4000), replace=False)]
     low = sub[sub[:, 2] <= np.percentile(sub[:, 2], 60)]
     cos_tilt = np.cos(np.radians(cfg.ground_max_tilt_deg))
-    best_n, best_d, best_count = np.array([0.0, 0.0, 1.0]), float(np.percentile(sub[:, 2], 5)), -1
-    for _ in range(150):
-        a, b, c = low[rng.choice(len(low), 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n = n / norm * np.sign(n[2] if n[2] != 0 else 1.0)
-        if n[2] < cos_tilt:
-            continue
-        d = float(n @ a)
-        count = int((np.abs(sub @ n - d) < cfg.ground_threshold_m).sum())
-        # prefer the lowest of planes with similar support (a table top is not the ground)
-        if count > best_count * 1.05 or (count >= best_count * 0.95 and d < best_d):
-            best_n, best_d, best_count = n, d, max(count, best_count)
+    best_n, best_d = np.array([0.0, 0.0, 1.0]), float(np.percentile(sub[:, 2], 5))
+    # all hypotheses at once: planes through random triples of low points
+    tri = low[rng.integers(0, len(low), size=(RANSAC_PLANES, 3))]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-9
+    n = n[ok] / norm[ok, None]
+    n *= np.where(n[:, 2] < 0, -1.0, 1.0)[:, None]
+    keep = n[:, 2] >= cos_tilt
+    n, a0 = n[keep], tri[ok][keep, 0]
+    if len(n):
+        d = np.einsum("ij,ij->i", n, a0)
+        counts = (np.abs(sub @ n.T - d) < cfg.ground_threshold_m).sum(axis=0)
+        # the lowest of the planes with near-best support (a table top is not the ground)
+        good = counts >= 0.95 * counts.max()
+        k = np.nonzero(good)[0][np.argmin(d[good])]
+        best_n, best_d = n[k], float(d[k])
     inl = sub[np.abs(sub @ best_n - best_d) < cfg.ground_threshold_m]
     if len(inl) >= 3:
         c = inl.mean(axis=0)
@@ -108,18 +112,22 @@ def remove_ground(
 
 
 def _cell_offsets(points: FloatArray, h: FloatArray, cfg: ExtractionConfig) -> FloatArray:
-    """Per-cell median height of near-ground points (0 where a cell has too few)."""
+    """Per-cell median height of near-ground points (0 where a cell has fewer than 10)."""
     cell = np.floor(points[:, :2] / cfg.ground_cell_m).astype(np.int64)
     key = cell[:, 0] * 1_000_003 + cell[:, 1]
-    near = np.abs(h) < 2.5 * cfg.ground_threshold_m
-    uniq, inv = np.unique(key, return_inverse=True)
-    inv = inv.reshape(-1)
-    out = np.zeros(len(uniq))
-    for k in np.unique(inv[near]):
-        sel = near & (inv == k)
-        if sel.sum() >= 10:
-            out[k] = np.median(h[sel])
-    return out[inv]
+    near = np.nonzero(np.abs(h) < 2.5 * cfg.ground_threshold_m)[0]
+    out = np.zeros(len(points))
+    if len(near) == 0:
+        return out
+    order = near[np.lexsort((h[near], key[near]))]  # by cell, then height
+    k_sorted = key[order]
+    starts = np.r_[0, np.nonzero(k_sorted[1:] != k_sorted[:-1])[0] + 1]
+    counts = np.diff(np.r_[starts, len(order)])
+    med = h[order[starts + (counts - 1) // 2]]
+    med = np.where(counts >= 10, med, 0.0)
+    uniq = k_sorted[starts]
+    pos = np.clip(np.searchsorted(uniq, key), 0, len(uniq) - 1)
+    return np.where(uniq[pos] == key, med[pos], 0.0)
 
 
 def cluster(

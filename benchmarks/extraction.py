@@ -23,6 +23,7 @@ import numpy as np
 from icpnp.calibrate import calibrate
 from icpnp.objects import extract_objects
 from icpnp.simulate import named_scenario, simulate
+from icpnp.simulate.truth import mean_precision_recall, object_precision_recall
 
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "paper (os1-32)": ("paper", {}),
@@ -39,19 +40,7 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
 
 
 def _pr(s: Any, indices: dict[tuple[str, str], np.ndarray]) -> tuple[float, float]:
-    p, r = [], []
-    for f in s.dataset.frames:
-        for name in f.masks:
-            truth = s.labels[f.stem] == s.object_ids[name]
-            got = np.zeros(len(truth), bool)
-            idx = indices.get((f.stem, name))
-            if idx is not None:
-                got[idx] = True
-            tp = (got & truth).sum()
-            if got.any():  # precision of what was found; a mask left without points: recall 0
-                p.append(tp / got.sum())
-            r.append(tp / max(truth.sum(), 1))
-    return (float(np.mean(p)) if p else float("nan")), float(np.mean(r))
+    return mean_precision_recall(object_precision_recall(s, indices))
 
 
 def trial(args: tuple[str, int]) -> tuple[str, float, float, float, float, float]:

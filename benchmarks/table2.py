@@ -38,9 +38,8 @@ import numpy as np
 from icpnp.calibrate import calibrate, solve
 from icpnp.geometry import pose_error
 from icpnp.metrics import mean_reprojection_error_px
-from icpnp.observations import make_observation
-from icpnp.silhouette import ScanGeometry
 from icpnp.simulate import named_scenario, simulate
+from icpnp.simulate.truth import mean_precision_recall, object_precision_recall, truth_observations
 
 METHODS = (
     "default",
@@ -54,25 +53,11 @@ SCENARIOS = ("paper", "spread", "spread-16-distorted")
 CONVERGED_DEG, CONVERGED_M = 5.0, 0.25
 
 
-def _truth_observations(s: Any) -> list[Any]:
-    out = []
-    for f in s.dataset.frames:
-        geometry = ScanGeometry.from_cloud(f.cloud)
-        for name, mask in f.masks.items():
-            c = f.cloud.select(s.labels[f.stem] == s.object_ids[name])
-            out.append(
-                make_observation(
-                    f.stem, name, c.points, mask, s.dataset.camera, geometry, ring=c.field("ring")
-                )
-            )
-    return out
-
-
 def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str, Any]]:
     """All methods on one simulated scene."""
     scenario, seed, methods, overrides = args
     s = simulate(named_scenario(scenario, images=False, **overrides), seed=seed)
-    obs = _truth_observations(s)
+    obs = truth_observations(s)
     pts = np.concatenate([o.points_lidar for o in obs])
     rows = []
     for method in methods:
@@ -104,25 +89,11 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
             "sigma_xyz_m": list(res.uncertainty.sigma_xyz_m),
         }
         if method == "default-raw":
-            row["precision_recall"] = _precision_recall(s, res.object_indices)
+            row["precision_recall"] = list(
+                mean_precision_recall(object_precision_recall(s, res.object_indices))
+            )
         rows.append(row)
     return rows
-
-
-def _precision_recall(s: Any, indices: dict[tuple[str, str], np.ndarray]) -> list[float]:
-    p, r = [], []
-    for f in s.dataset.frames:
-        for name in f.masks:
-            truth = s.labels[f.stem] == s.object_ids[name]
-            idx = indices.get((f.stem, name))
-            got = np.zeros(len(truth), bool)
-            if idx is not None:
-                got[idx] = True
-            tp = (got & truth).sum()
-            if got.any():  # precision of what was found; a mask left without points: recall 0
-                p.append(tp / got.sum())
-            r.append(tp / max(truth.sum(), 1))
-    return [float(np.mean(p)) if p else float("nan"), float(np.mean(r))]
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -25,9 +25,8 @@ from scipy.spatial.transform import Rotation
 from icpnp.calibrate import solve
 from icpnp.config import CalibrationConfig, QualityConfig
 from icpnp.geometry import invert_T
-from icpnp.observations import make_observation
-from icpnp.silhouette import ScanGeometry
 from icpnp.simulate import named_scenario, simulate
+from icpnp.simulate.truth import truth_observations
 
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "paper (2 frames)": ("paper", {}),
@@ -43,16 +42,7 @@ def trial(args: tuple[str, int, float]) -> tuple[str, list[float]]:
     case, seed, inflation = args
     scenario, kw = CASES[case]
     s = simulate(named_scenario(scenario, images=False, **kw), seed=seed)
-    obs = []
-    for f in s.dataset.frames:
-        g = ScanGeometry.from_cloud(f.cloud)
-        for name, mask in f.masks.items():
-            c = f.cloud.select(s.labels[f.stem] == s.object_ids[name])
-            obs.append(
-                make_observation(
-                    f.stem, name, c.points, mask, s.dataset.camera, g, ring=c.field("ring")
-                )
-            )
+    obs = truth_observations(s)
     cfg = CalibrationConfig(quality=QualityConfig(covariance_inflation=inflation))
     r = solve(obs, s.dataset.camera, s.T_cam_lidar_true, start="given", config=cfg)
     E = invert_T(s.T_cam_lidar_true) @ r.T_cam_lidar

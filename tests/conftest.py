@@ -8,11 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpnp.config import CalibrationConfig
 from icpnp.geometry import pose_error
-from icpnp.observations import Observation, make_observation
-from icpnp.silhouette import ScanGeometry
 from icpnp.simulate import Simulation, named_scenario, simulate
+from icpnp.simulate.truth import truth_observations  # noqa: F401 (re-exported to tests)
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
@@ -26,29 +24,6 @@ def sim(name: str, seed: int = 0, **overrides: object) -> Simulation:
     """A simulated scene, cached for the session (do not mutate it)."""
     overrides.setdefault("images", False)
     return _sim(name, seed, tuple(sorted(overrides.items())))
-
-
-def truth_observations(s: Simulation, config: CalibrationConfig | None = None) -> list[Observation]:
-    """Observations built from the simulator's own object labels (no extraction involved)."""
-    cfg = config or CalibrationConfig()
-    out = []
-    for f in s.dataset.frames:
-        geometry = ScanGeometry.from_cloud(f.cloud)
-        for name, mask in f.masks.items():
-            c = f.cloud.select(s.labels[f.stem] == s.object_ids[name])
-            out.append(
-                make_observation(
-                    f.stem,
-                    name,
-                    c.points,
-                    mask,
-                    s.dataset.camera,
-                    geometry,
-                    ring=c.field("ring"),
-                    bottom_edges=cfg.solver.bottom_edges,
-                )
-            )
-    return out
 
 
 def verify_result(

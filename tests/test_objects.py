@@ -9,22 +9,11 @@ from conftest import sim, verify_result
 from icpnp.calibrate import calibrate
 from icpnp.geometry import perturb_T_cam_lidar, transform_points
 from icpnp.objects import extract_objects
+from icpnp.simulate.truth import object_precision_recall
 
 
 def _precision_recall(s, indices):
-    out = {}
-    for f in s.dataset.frames:
-        for name in f.masks:
-            truth = s.labels[f.stem] == s.object_ids[name]
-            idx = indices.get((f.stem, name))
-            if idx is None:  # not found: no precision to speak of, zero recall
-                out[(f.stem, name)] = (float("nan"), 0.0)
-                continue
-            got = np.zeros(len(truth), bool)
-            got[idx] = True
-            tp = (got & truth).sum()
-            out[(f.stem, name)] = (tp / got.sum(), tp / truth.sum())
-    return out
+    return object_precision_recall(s, indices)
 
 
 @pytest.mark.parametrize(

@@ -27,8 +27,8 @@ from icpnp.calibrate import calibrate
 from icpnp.config import CalibrationConfig
 from icpnp.dataset import load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
-from icpnp.dataset.files import atomic_write_text
-from icpnp.errors import ConfigError, DatasetError
+from icpnp.dataset.files import atomic_write_text, read_yaml
+from icpnp.errors import ConfigError
 from icpnp.result import CalibrationResult
 
 
@@ -37,12 +37,7 @@ def load_config(path: str | os.PathLike[str] | None) -> CalibrationConfig:
     if path is None:
         return CalibrationConfig()
     p = Path(path)
-    if not p.is_file():
-        raise DatasetError(f"{p}: no such file")
-    try:
-        doc = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as err:
-        raise DatasetError(f"{p}: not valid YAML ({str(err).splitlines()[0]})") from err
+    doc = read_yaml(p) or {}
     try:
         return CalibrationConfig.from_dict(doc)
     except ConfigError as err:

@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from icpnp.camera import Camera
-from icpnp.dataset.files import atomic_write_text
+from icpnp.dataset.files import atomic_write_text, read_yaml
 from icpnp.errors import ConfigError, DatasetError
 
 
@@ -75,15 +75,7 @@ def camera_from_dict(doc: dict[str, Any], path: Path) -> Camera:
 def read_camera_info(path: str | os.PathLike[str]) -> Camera:
     """Read a ROS camera_info YAML file."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such file")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from err
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
-    return camera_from_dict(doc, path)
+    return camera_from_dict(read_yaml(path), path)
 
 
 def camera_to_dict(camera: Camera) -> dict[str, Any]:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from icpnp.dataset.files import atomic_write_text
+from icpnp.dataset.files import atomic_write_text, read_yaml
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import (
     T_from_quat_xyzw,
@@ -123,15 +123,7 @@ def extrinsic_from_dict(doc: Any, path: Path) -> np.ndarray:
 def read_extrinsic(path: str | os.PathLike[str]) -> np.ndarray:
     """Read T_cam_lidar (4, 4) from an extrinsic YAML file."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such file")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from err
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
-    return extrinsic_from_dict(doc, path)
+    return extrinsic_from_dict(read_yaml(path), path)
 
 
 def _floats(values: np.ndarray) -> list[float]:

@@ -297,24 +297,55 @@ def _single(
     guess_margin_deg: float,
     notes: list[str],
 ) -> Association:
-    """Bearings cannot fix a rotation: size, motion and the guess decide."""
-    choice: list[Candidate | None] = [None] * len(masks)
-    for i in usable:
+    """Bearings cannot fix a rotation (one observation, or all in one direction): size, motion
+    and the guess rank the candidates, and the chosen clusters must still agree with each other
+    (the angles between them match the angles between the masks)."""
 
-        def cost(uc: tuple[float, Candidate], i: int = i) -> float:
-            u, c = uc
-            if not guesses:
-                return u
-            ang = min(float(_angle_deg(G @ c.bearing, masks[i].bearing)) for G in guesses)
-            return u + max(0.0, ang - guess_margin_deg) / 10.0
+    def own(i: int, uc: tuple[float, Candidate]) -> float:
+        u, c = uc
+        if not guesses:
+            return u
+        ang = min(float(_angle_deg(G @ c.bearing, masks[i].bearing)) for G in guesses)
+        return u + max(0.0, ang - guess_margin_deg) / 10.0
 
-        choice[i] = min(pools[i], key=cost)[1]
+    anchor = usable[0]
+    best: tuple[float, list[Candidate | None]] | None = None
+    for uc0 in pools[anchor]:
+        c0 = uc0[1]
+        choice: list[Candidate | None] = [None] * len(masks)
+        choice[anchor] = c0
+        total = own(anchor, uc0)
+        for i in usable[1:]:
+            want = float(_angle_deg(masks[i].bearing, masks[anchor].bearing))
+            taken = {
+                id(c)
+                for k, c in enumerate(choice)
+                if c is not None and masks[k].frame == masks[i].frame
+            }
+
+            def cost(
+                uc: tuple[float, Candidate], i: int = i, want: float = want, c0: Candidate = c0
+            ) -> float:
+                got = float(_angle_deg(uc[1].bearing, c0.bearing))
+                return own(i, uc) + ((got - want) / _sigma_deg(masks[i])) ** 2
+
+            opts = [uc for uc in pools[i] if id(uc[1]) not in taken]
+            if opts:
+                pick = min(opts, key=cost)
+                if cost(pick) < MISSING_COST:
+                    choice[i] = pick[1]
+                    total += cost(pick)
+                    continue
+            total += MISSING_COST
+        if best is None or total < best[0]:
+            best = (total, choice)
+    assert best is not None
     notes = [
         *notes,
-        "association from size and the initial guess only (objects seen in one "
-        "direction): check the overlay",
+        "association from size, mutual directions and the initial guess only (objects seen "
+        "in one direction): check the overlay",
     ]
-    return Association(choice, [float("nan")] * len(masks), None, 0.0, notes)
+    return Association(best[1], [float("nan")] * len(masks), None, best[0], notes)
 
 
 def _spread_deg(v: FloatArray) -> float:

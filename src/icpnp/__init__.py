@@ -16,14 +16,28 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from icpnp.calibrate import calibrate, solve
 from icpnp.camera import Camera
+from icpnp.config import CalibrationConfig
+from icpnp.dataset import Dataset, Frame, load_dataset
+from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
 from icpnp.errors import CalibrationError, ConfigError, DatasetError, IcpnpError
+from icpnp.result import CalibrationResult
 
 __all__ = [
+    "CalibrationConfig",
     "CalibrationError",
+    "CalibrationResult",
     "Camera",
     "ConfigError",
+    "Dataset",
     "DatasetError",
+    "Frame",
     "IcpnpError",
     "__version__",
+    "calibrate",
+    "load_dataset",
+    "read_extrinsic",
+    "solve",
+    "write_extrinsic",
 ]

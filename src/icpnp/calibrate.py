@@ -30,6 +30,7 @@ from icpnp.initialization import (
     mounting_names,
     mounting_rotation,
 )
+from icpnp.matching import MaskField
 from icpnp.objective import LMResult, SilhouetteObjective, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
 from icpnp.paper import closest_cost, solve_closest
@@ -75,7 +76,8 @@ def calibrate(
     cfg = config or CalibrationConfig()
     t0 = time.perf_counter()
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
-    observations = dataset_observations(dataset, cfg, extraction)
+    fields: dict[tuple[str, str], MaskField] = {}
+    observations = dataset_observations(dataset, cfg, extraction, fields)
     t_obs = time.perf_counter() - t0
     result = solve(
         observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
@@ -83,7 +85,7 @@ def calibrate(
     timings = {"observations": t_obs, **result.timings_s}
     if extraction is not None and cfg.extraction.refine:
         t0 = time.perf_counter()
-        result = _refine(dataset, extraction, result, method, cfg)
+        result = _refine(dataset, extraction, result, method, cfg, fields)
         timings["refine"] = time.perf_counter() - t0
     result.timings_s = timings
     if extraction is not None:
@@ -104,6 +106,7 @@ def _refine(
     result: CalibrationResult,
     method: str,
     cfg: CalibrationConfig,
+    fields: dict[tuple[str, str], MaskField],
 ) -> CalibrationResult:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
     object (a cluster that merged two cars is cut to the masked one); solve again from there.
@@ -126,7 +129,7 @@ def _refine(
         if changed:
             try:
                 refined = solve(
-                    dataset_observations(dataset, cfg, extraction),
+                    dataset_observations(dataset, cfg, extraction, fields),
                     dataset.camera,
                     result.T_cam_lidar,
                     method,
@@ -160,22 +163,31 @@ def _extract_if_needed(
 
 
 def dataset_observations(
-    dataset: Dataset, cfg: CalibrationConfig, extraction: Extraction | None = None
+    dataset: Dataset,
+    cfg: CalibrationConfig,
+    extraction: Extraction | None = None,
+    fields: dict[tuple[str, str], MaskField] | None = None,
 ) -> list[Observation]:
     """One observation per (frame, object mask), with the object's lidar points.
 
     Uses ``frame.object_clouds`` when the dataset supplies them, else the extraction's points;
-    observations without points are skipped (the extraction says why).
+    observations without points are skipped (the extraction says why). ``fields`` caches the
+    masks' look-up tables between calls (the masks do not change when the points are refined).
     """
     obs: list[Observation] = []
+    fields = {} if fields is None else fields
     for f in dataset.frames:
-        geometry = ScanGeometry.from_cloud(f.cloud)
+        seg = extraction.segmentation.get(f.stem) if extraction is not None else None
+        geometry = seg.geometry if seg is not None else ScanGeometry.from_cloud(f.cloud)
         for name, mask in f.masks.items():
             cloud = f.object_clouds.get(name)
             if cloud is None and extraction is not None:
                 cloud = extraction.clouds.get((f.stem, name))
             if cloud is None:
                 continue
+            key = (f.stem, name)
+            if key not in fields and mask.any():
+                fields[key] = MaskField.from_mask(mask)
             obs.append(
                 make_observation(
                     f.stem,
@@ -187,6 +199,7 @@ def dataset_observations(
                     ring=cloud.field("ring"),
                     bottom_edges=cfg.solver.bottom_edges,
                     min_points=cfg.quality.min_points,
+                    mask_field=fields.get(key),
                 )
             )
     if not obs:

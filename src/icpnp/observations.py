@@ -57,6 +57,7 @@ def make_observation(
     ring: NDArray | None = None,
     bottom_edges: bool = False,
     min_points: int = 6,
+    mask_field: MaskField | None = None,
 ) -> Observation:
     """Check one object's points and mask and precompute what the solver needs.
 
@@ -80,4 +81,5 @@ def make_observation(
         raise CalibrationError(f"{where}: mask is empty")
     beam = object_beams(p, ring, geometry)
     sil = extract_silhouette(p, beam, geometry, bottom_edges=bottom_edges)
-    return Observation(frame, name, p, beam, sil, MaskField.from_mask(mask))
+    field = mask_field if mask_field is not None else MaskField.from_mask(mask)
+    return Observation(frame, name, p, beam, sil, field)

@@ -25,7 +25,7 @@ import yaml
 from icpnp import __version__
 from icpnp.calibrate import calibrate
 from icpnp.config import CalibrationConfig
-from icpnp.dataset import load_dataset
+from icpnp.dataset import ReadOptions, load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
 from icpnp.dataset.files import atomic_write_text, read_yaml
 from icpnp.errors import ConfigError
@@ -80,12 +80,13 @@ def run_calibration(
     start: str | None = None,
     config_path: str | os.PathLike[str] | None = None,
     dataset_format: str | None = None,
+    read_options: ReadOptions | None = None,
 ) -> CalibrationResult:
     """Read, calibrate and write (the ``icpnp calibrate`` command)."""
     t0 = time.perf_counter()
     config = load_config(config_path)
     T_init = read_extrinsic(init) if init is not None else None
-    dataset = load_dataset(data, dataset_format)
+    dataset = load_dataset(data, dataset_format, read_options)
     t_read = time.perf_counter() - t0
     result = calibrate(dataset, T_init, method, start=start, mounting=mounting, config=config)
     result.timings_s = {"read": t_read, **result.timings_s}

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
-from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
+from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
 
@@ -23,7 +23,7 @@ class Reader:
 
     name: str
     detect: Callable[[Path], bool]
-    read: Callable[[Path], Dataset]
+    read: Callable[[Path, ReadOptions], Dataset]
     description: str
 
 
@@ -31,29 +31,33 @@ READERS: dict[str, Reader] = {
     "folder": Reader(
         "folder",
         looks_like_folder_layout,
-        read_folder,
+        lambda p, o: read_folder(p, o),
         "camera.yaml + lidar/ + masks/ (+ images/, objects/): the icpnp layout",
     ),
     "calibanything": Reader(
         "calibanything",
         looks_like_calibanything,
-        read_calibanything,
+        lambda p, o: read_calibanything(p),
         "one CalibAnything frame folder: calib.txt (K, D, T) + calib.pcd + calib.jpg|png + masks/",
     ),
 }
 """Registered formats, by the name ``--format`` accepts."""
 
 
-def load_dataset(path: str | os.PathLike[str], format: str | None = None) -> Dataset:
+def load_dataset(
+    path: str | os.PathLike[str], format: str | None = None, options: ReadOptions | None = None
+) -> Dataset:
     """Read a dataset.
 
     Args:
         path: a dataset folder (or file, for formats that are files).
         format: one of :data:`READERS`; detected from the path when None.
+        options: reader options (topics, mask sources, camera override); defaults when None.
     Raises:
         DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
     """
     p = Path(path)
+    opts = options or ReadOptions()
     if not p.exists():
         raise DatasetError(f"{p}: no such file or folder")
     if format is not None:
@@ -61,16 +65,26 @@ def load_dataset(path: str | os.PathLike[str], format: str | None = None) -> Dat
             raise DatasetError(
                 f"unknown dataset format {format!r}; choose one of {', '.join(READERS)}"
             )
-        return READERS[format].read(p)
+        return READERS[format].read(p, opts)
     for reader in READERS.values():
         if reader.detect(p):
-            return reader.read(p)
+            return reader.read(p, opts)
     if p.is_dir() and any((p / n).exists() for n in ("camera.yaml", "lidar", "masks")):
-        return read_folder(p)  # an incomplete icpnp layout: let the reader name what is missing
+        # an incomplete icpnp layout: let the reader name what is missing
+        return read_folder(p, opts)
     raise DatasetError(
         f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and "
         "masks/ folders)"
     )
 
 
-__all__ = ["READERS", "SINGLE_OBJECT", "Dataset", "Frame", "Reader", "load_dataset", "write_folder"]
+__all__ = [
+    "READERS",
+    "SINGLE_OBJECT",
+    "Dataset",
+    "Frame",
+    "ReadOptions",
+    "Reader",
+    "load_dataset",
+    "write_folder",
+]

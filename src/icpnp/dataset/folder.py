@@ -25,7 +25,7 @@ from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info, write_camera_info
 from icpnp.dataset.files import atomic_write_bytes
 from icpnp.dataset.pointcloud import PointCloud, read_point_cloud, write_point_cloud
-from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
+from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
 log = logging.getLogger(__name__)
@@ -120,12 +120,16 @@ def _object_clouds_of(root: Path, stem: str, names: list[str]) -> dict[str, Poin
     return out
 
 
-def read_folder(path: str | os.PathLike[str]) -> Dataset:
-    """Read a dataset in the folder layout (see the module docstring)."""
+def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
+    """Read a dataset in the folder layout (see the module docstring).
+
+    ``options.camera`` replaces camera.yaml when given.
+    """
     root = Path(path)
+    opts = options or ReadOptions()
     if not root.is_dir():
         raise DatasetError(f"{root}: no such folder")
-    camera = read_camera_info(root / "camera.yaml")
+    camera = read_camera_info(opts.camera or root / "camera.yaml")
     if not (root / "lidar").is_dir():
         raise DatasetError(f"{root / 'lidar'}: missing folder of lidar scans")
     scans = _by_stem(root / "lidar", CLOUD_SUFFIXES)

@@ -64,3 +64,37 @@ class Dataset:
     def n_observations(self) -> int:
         """Number of (frame, object) pairs with a mask."""
         return sum(len(f.masks) for f in self.frames)
+
+
+@dataclass(frozen=True)
+class ReadOptions:
+    """What a reader may need beyond the path (``icpnp calibrate`` flags of the same names).
+
+    Attributes:
+        camera: a ROS camera_info YAML; replaces the intrinsics the source carries (or gives
+            them, for sources that carry none).
+        masks: a folder of masks for sources that carry none (bags, KITTI): ``<stem>.png``
+            (one object) or ``<stem>/<name>.png`` (several), stems as the reader names frames.
+        boxes: a 2D-box file (icpnp JSON/text, or a KITTI label_2 folder) turned into masks.
+        mask_id: instance ids to take from instance-id mask PNGs (pixel value = id), each id an
+            object named ``id<k>``; None = masks are binary (nonzero = object).
+        lidar_topic: PointCloud2 topic of a bag (auto-detected when there is only one).
+        image_topic: Image or CompressedImage topic of a bag (auto-detected when only one).
+        camera_info_topic: CameraInfo topic of a bag (auto-detected when only one).
+        mask_topic: a bag topic of mask images (mono8/16, nonzero or instance ids) paired like
+            the images.
+        max_offset_ms: largest lidar-image time offset accepted when pairing bag messages.
+        kitti_camera: which KITTI camera: ``image_02`` (left colour, default), ``image_03``,
+            ``image_00`` or ``image_01`` (grey).
+    """
+
+    camera: Path | None = None
+    masks: Path | None = None
+    boxes: Path | None = None
+    mask_id: tuple[int, ...] | None = None
+    lidar_topic: str | None = None
+    image_topic: str | None = None
+    camera_info_topic: str | None = None
+    mask_topic: str | None = None
+    max_offset_ms: float = 5.0
+    kitti_camera: str = "image_02"

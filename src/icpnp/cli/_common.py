@@ -1,0 +1,146 @@
+"""Shared pieces of the command line: the Typer app, error exit, option parsing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
+import typer
+
+from icpnp import __version__
+
+app = typer.Typer(
+    name="icpnp",
+    help=(
+        "Targetless lidar-camera extrinsic calibration from one ordinary object seen in two or "
+        "more frames (ICPnP).\n\n"
+        "Quick start:  icpnp demo --out /tmp/icpnp-demo"
+    ),
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    pretty_exceptions_enable=False,
+)
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    typer.echo(f"icpnp: error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"icpnp {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """icpnp: lidar-camera extrinsic calibration without a target."""
+
+
+def parse_sets(values: list[str] | None) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in values or []:
+        if "=" not in item:
+            fail(f"--set expects key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        out[key.strip().replace("-", "_")] = yaml.safe_load(raw)
+    return out
+
+
+# Input options shared by every command that reads a dataset (rich help panel "Input").
+_IN = "Input"
+FormatOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--format",
+        help="Dataset format (detected when omitted): see 'icpnp formats'.",
+        rich_help_panel=_IN,
+    ),
+]
+CameraOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--camera", help="camera_info YAML replacing the source's intrinsics.", rich_help_panel=_IN
+    ),
+]
+MasksOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--masks",
+        help="Folder of masks <stem>.png or <stem>/<name>.png (for bags, KITTI).",
+        rich_help_panel=_IN,
+    ),
+]
+BoxesOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--boxes",
+        help="2D boxes (icpnp JSON/text file or KITTI label_2 folder) turned into masks.",
+        rich_help_panel=_IN,
+    ),
+]
+MaskIdOpt = Annotated[
+    list[int] | None,
+    typer.Option(
+        "--mask-id",
+        help="Masks are instance-id PNGs: take this id as an object (repeatable).",
+        rich_help_panel=_IN,
+    ),
+]
+LidarTopicOpt = Annotated[
+    str | None, typer.Option(help="Bag PointCloud2 topic.", rich_help_panel=_IN)
+]
+ImageTopicOpt = Annotated[
+    str | None, typer.Option(help="Bag Image/CompressedImage topic.", rich_help_panel=_IN)
+]
+CameraInfoTopicOpt = Annotated[
+    str | None, typer.Option(help="Bag CameraInfo topic.", rich_help_panel=_IN)
+]
+MaskTopicOpt = Annotated[
+    str | None, typer.Option(help="Bag topic of mask images.", rich_help_panel=_IN)
+]
+MaxOffsetOpt = Annotated[
+    float,
+    typer.Option(help="Largest lidar-image time offset when pairing, ms.", rich_help_panel=_IN),
+]
+KittiCameraOpt = Annotated[
+    str,
+    typer.Option(help="KITTI camera: image_02, image_03, image_00, image_01.", rich_help_panel=_IN),
+]
+
+
+def read_options(
+    camera: Path | None = None,
+    masks: Path | None = None,
+    boxes: Path | None = None,
+    mask_id: list[int] | None = None,
+    lidar_topic: str | None = None,
+    image_topic: str | None = None,
+    camera_info_topic: str | None = None,
+    mask_topic: str | None = None,
+    max_offset_ms: float = 5.0,
+    kitti_camera: str = "image_02",
+) -> Any:
+    """The :class:`~icpnp.dataset.types.ReadOptions` of the shared input flags."""
+    from icpnp.dataset.types import ReadOptions
+
+    return ReadOptions(
+        camera=camera,
+        masks=masks,
+        boxes=boxes,
+        mask_id=tuple(mask_id) if mask_id else None,
+        lidar_topic=lidar_topic,
+        image_topic=image_topic,
+        camera_info_topic=camera_info_topic,
+        mask_topic=mask_topic,
+        max_offset_ms=max_offset_ms,
+        kitti_camera=kitti_camera,
+    )

@@ -1,0 +1,226 @@
+"""``icpnp calibrate`` and ``icpnp evaluate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from icpnp.cli._common import (
+    BoxesOpt,
+    CameraInfoTopicOpt,
+    CameraOpt,
+    FormatOpt,
+    ImageTopicOpt,
+    KittiCameraOpt,
+    LidarTopicOpt,
+    MaskIdOpt,
+    MasksOpt,
+    MaskTopicOpt,
+    MaxOffsetOpt,
+    app,
+    fail,
+    read_options,
+)
+from icpnp.errors import IcpnpError
+
+
+@app.command()
+def calibrate(
+    data: Annotated[
+        Path,
+        typer.Argument(
+            help="Dataset: icpnp folder, KITTI drive/object folder, ROS bag, CalibAnything frame."
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Results folder (extrinsic.yaml, report.json).")
+    ],
+    init: Annotated[
+        Path | None, typer.Option(help="Initial guess (extrinsic YAML).", rich_help_panel="Start")
+    ] = None,
+    mounting: Annotated[
+        str | None,
+        typer.Option(
+            help=(
+                "Without --init: +x-z (default: camera looks along lidar +x), any code like "
+                "-y-z, front/back/left/right, or 'all'."
+            ),
+            rich_help_panel="Start",
+        ),
+    ] = None,
+    start: Annotated[
+        str | None,
+        typer.Option(
+            help="auto (object-bearing hypotheses) or given (start exactly from --init).",
+            rich_help_panel="Start",
+        ),
+    ] = None,
+    method: Annotated[
+        str,
+        typer.Option(
+            help="default, closest or closest-affine (the paper's).", rich_help_panel="Method"
+        ),
+    ] = "default",
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            help="Configuration YAML (sections solver, quality).", rich_help_panel="Method"
+        ),
+    ] = None,
+    format_: FormatOpt = None,
+    camera: CameraOpt = None,
+    masks: MasksOpt = None,
+    boxes: BoxesOpt = None,
+    mask_id: MaskIdOpt = None,
+    lidar_topic: LidarTopicOpt = None,
+    image_topic: ImageTopicOpt = None,
+    camera_info_topic: CameraInfoTopicOpt = None,
+    mask_topic: MaskTopicOpt = None,
+    max_offset_ms: MaxOffsetOpt = 5.0,
+    kitti_camera: KittiCameraOpt = "image_02",
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
+    json_: Annotated[
+        bool, typer.Option("--json", help="Print the result summary as JSON.")
+    ] = False,
+) -> None:
+    """Calibrate T_cam_lidar (p_cam = T_cam_lidar p_lidar) from object masks and lidar scans.
+
+    Example: [bold]icpnp calibrate DATA --init init.yaml --out results/[/bold]
+    """
+    import logging
+
+    from icpnp.pipeline import run_calibration
+
+    logging.basicConfig(
+        level=logging.ERROR if quiet else logging.WARNING, format="icpnp: %(message)s"
+    )
+    try:
+        result = run_calibration(
+            data,
+            out,
+            init=init,
+            method=method,
+            mounting=mounting,
+            start=start,
+            config_path=config,
+            dataset_format=format_,
+            read_options=read_options(
+                camera,
+                masks,
+                boxes,
+                mask_id,
+                lidar_topic,
+                image_topic,
+                camera_info_topic,
+                mask_topic,
+                max_offset_ms,
+                kitti_camera,
+            ),
+        )
+    except IcpnpError as err:
+        fail(str(err))
+    if json_:
+        typer.echo(
+            json.dumps(
+                {"out": str(out), **result.summary(), "T_cam_lidar": result.T_cam_lidar.tolist()}
+            )
+        )
+    elif not quiet:
+        print_result(result, out)
+    raise typer.Exit(0 if result.quality_ok else 1)
+
+
+def print_result(result: Any, out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    status = "[green]PASS[/green]" if result.quality_ok else "[red]FAIL[/red]"
+    con.print(f"quality check: {status}   method: {result.method}   converged: {result.converged}")
+    for r in result.quality_reasons:
+        con.print(f"  [red]-[/red] {r}")
+    for w in result.warnings:
+        con.print(f"  [yellow]![/yellow] {w}")
+    t = Table(title="per observation", show_lines=False)
+    for c in ("frame/object", "points", "IoU", "edge rms px", "edge rms / expected", "inside"):
+        t.add_column(c)
+    for o in result.observations:
+        t.add_row(
+            f"{o.frame}/{o.object}",
+            str(o.n_points),
+            f"{o.iou:.2f}",
+            f"{o.edge_rms_px:.2f}",
+            f"{o.edge_rms_ratio:.2f}",
+            f"{100 * o.inside_fraction:.0f}%",
+        )
+    con.print(t)
+    u = result.uncertainty
+    con.print(
+        "sigma roll/pitch/yaw deg: "
+        + " ".join(f"{v:.3f}" for v in u.sigma_rpy_deg)
+        + "   sigma x/y/z m: "
+        + " ".join(f"{v:.4f}" for v in u.sigma_xyz_m)
+    )
+    con.print(f"wrote {out / 'extrinsic.yaml'} and {out / 'report.json'}")
+
+
+@app.command()
+def evaluate(
+    result: Annotated[
+        Path, typer.Argument(help="Estimated extrinsic YAML (e.g. OUTDIR/extrinsic.yaml).")
+    ],
+    truth: Annotated[
+        Path, typer.Argument(help="Reference extrinsic YAML (e.g. the simulator's truth.yaml).")
+    ],
+    data: Annotated[
+        Path | None,
+        typer.Option(help="Dataset whose camera and lidar points give the pixel error."),
+    ] = None,
+    json_: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Compare an extrinsic with a reference: the paper's Table 2 metrics.
+
+    Example: [bold]icpnp evaluate results/extrinsic.yaml sim/truth.yaml --data sim/data[/bold]
+    """
+    from icpnp.dataset import load_dataset
+    from icpnp.dataset.extrinsic import read_extrinsic
+    from icpnp.metrics import table2_metrics
+
+    try:
+        T_est, T_true = read_extrinsic(result), read_extrinsic(truth)
+        camera, pts = None, None
+        if data is not None:
+            import numpy as np
+
+            ds = load_dataset(data)
+            camera = ds.camera
+            pts = np.concatenate([f.cloud.points for f in ds.frames])
+        m = table2_metrics(T_est, T_true, camera, pts)
+    except IcpnpError as err:
+        fail(str(err))
+    if json_:
+        typer.echo(json.dumps(m))
+        return
+    print_metrics(m)
+
+
+def print_metrics(m: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title="error of the estimate (lidar axes: x forward, y left, z up)")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    t.add_row("translation error (norm)", f"{100 * m['translation_m']:.2f} cm")
+    for ax, v in zip("xyz", m["translation_xyz_m"], strict=True):
+        t.add_row(f"  along lidar {ax}", f"{100 * v:+.2f} cm")
+    t.add_row("  along the optical axis", f"{100 * m['translation_cam_m'][2]:+.2f} cm")
+    t.add_row("rotation error (angle)", f"{m['rotation_deg']:.3f} deg")
+    for ax, v in zip(("roll", "pitch", "yaw"), m["rpy_deg"], strict=True):
+        t.add_row(f"  {ax}", f"{v:+.3f} deg")
+    if "mean_pixel_error_px" in m:
+        t.add_row("mean pixel error", f"{m['mean_pixel_error_px']:.2f} px")
+    Console().print(t)

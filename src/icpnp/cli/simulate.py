@@ -1,0 +1,162 @@
+"""``icpnp simulate`` and ``icpnp demo``: scenes with exact ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from icpnp.cli._common import app, fail, parse_sets
+from icpnp.cli.calibrate import print_metrics, print_result
+from icpnp.errors import IcpnpError
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[
+        str, typer.Argument(help="paper, spread, spread-16-distorted, fisheye, car, person, multi")
+    ],
+    out: Annotated[
+        Path, typer.Argument(help="Output folder: OUT/data, OUT/truth.yaml, OUT/init.yaml")
+    ],
+    seed: Annotated[int, typer.Option(help="Random seed (same seed, same scene).")] = 0,
+    frames: Annotated[
+        int | None, typer.Option(help="Number of frames.", rich_help_panel="Scene")
+    ] = None,
+    object_: Annotated[
+        str | None, typer.Option("--object", help="jackal, car or person.", rich_help_panel="Scene")
+    ] = None,
+    lidar: Annotated[
+        str | None,
+        typer.Option(
+            help="os1-16, vlp-16, os1-32, vlp-32c, hdl-64, os1-64, os1-128.",
+            rich_help_panel="Sensors",
+        ),
+    ] = None,
+    camera: Annotated[
+        str | None,
+        typer.Option(
+            help="realsense, realsense-distorted, wide-rational, fisheye, kitti.",
+            rich_help_panel="Sensors",
+        ),
+    ] = None,
+    range_noise: Annotated[
+        float | None, typer.Option(help="Lidar range noise, m (std).", rich_help_panel="Noise")
+    ] = None,
+    mask_noise: Annotated[
+        float | None, typer.Option(help="Mask outline noise, px (std).", rich_help_panel="Noise")
+    ] = None,
+    init_rot: Annotated[
+        float | None,
+        typer.Option(help="Initial-guess error per Euler axis, deg.", rich_help_panel="Noise"),
+    ] = None,
+    init_trans: Annotated[
+        float | None, typer.Option(help="Initial-guess error per axis, m.", rich_help_panel="Noise")
+    ] = None,
+    object_clouds: Annotated[
+        bool | None,
+        typer.Option(
+            "--object-clouds/--no-object-clouds",
+            help="Also write data/objects/ (each target's own points).",
+            rich_help_panel="Scene",
+        ),
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="Any scenario option, key=value (repeatable).", rich_help_panel="Scene"
+        ),
+    ] = None,
+) -> None:
+    """Simulate a scene with exact ground truth, written in the icpnp folder layout.
+
+    Example: [bold]icpnp simulate paper /tmp/sim --seed 3[/bold], then
+    [bold]icpnp calibrate /tmp/sim/data --init /tmp/sim/init.yaml --out /tmp/res[/bold] and
+    [bold]icpnp evaluate /tmp/res/extrinsic.yaml /tmp/sim/truth.yaml[/bold].
+    """
+    from icpnp.dataset.simulation import write_simulation
+    from icpnp.simulate import named_scenario
+    from icpnp.simulate import simulate as run_sim
+
+    overrides = parse_sets(set_)
+    for key, value in {
+        "n_frames": frames,
+        "object": object_,
+        "lidar": lidar,
+        "camera": camera,
+        "range_noise_m": range_noise,
+        "mask_noise_px": mask_noise,
+        "init_rot_deg": init_rot,
+        "init_trans_m": init_trans,
+        "object_clouds": object_clouds,
+    }.items():
+        if value is not None:
+            overrides[key] = value
+    try:
+        sim = run_sim(named_scenario(scenario, **overrides), seed=seed)
+        data = write_simulation(sim, out)
+    except IcpnpError as err:
+        fail(str(err))
+    typer.echo(
+        f"wrote {len(sim.dataset.frames)} frames to {data} (truth: {out / 'truth.yaml'}, "
+        f"initial guess: {out / 'init.yaml'})"
+    )
+
+
+@app.command()
+def demo(
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Folder for the simulated data and the results.")
+    ] = Path("icpnp-demo"),
+    seed: Annotated[int, typer.Option(help="Random seed of the scene.")] = 0,
+    method: Annotated[str, typer.Option(help="default, closest or closest-affine.")] = "default",
+) -> None:
+    """Simulate the paper's scenario and calibrate it end to end, printing the Table 2 errors.
+
+    Two frames of a Jackal-sized robot 3-4 m ahead, an OS1-32-like lidar, a 640x480 camera, and
+    an initial guess 45 deg off in roll, pitch and yaw and 0.5 m off on each axis.
+    """
+    import logging
+
+    from icpnp.dataset.simulation import write_simulation
+    from icpnp.metrics import table2_metrics
+    from icpnp.pipeline import run_calibration
+    from icpnp.simulate import named_scenario
+    from icpnp.simulate import simulate as run_sim
+
+    logging.basicConfig(level=logging.WARNING, format="icpnp: %(message)s")
+    try:
+        sim = run_sim(named_scenario("paper"), seed=seed)
+        data = write_simulation(sim, out / "sim")
+        typer.echo(f"simulated the paper's scenario in {data}")
+        result = run_calibration(
+            data, out / "result", init=out / "sim" / "init.yaml", method=method
+        )
+    except IcpnpError as err:
+        fail(str(err))
+    print_result(result, out / "result")
+    typer.echo(
+        "two frames of a 0.5 m robot determine the extrinsic only to about a degree: the sigmas "
+        "above say how far to trust this run, benchmarks/table2.py measures the spread over many "
+        "trials, and frames at more distances tighten it"
+    )
+    init_err = table2_metrics(result.T_init, sim.T_cam_lidar_true)
+    typer.echo(
+        f"initial guess was {init_err['rotation_deg']:.1f} deg and "
+        f"{100 * init_err['translation_m']:.0f} cm off"
+    )
+    print_metrics(
+        table2_metrics(
+            result.T_cam_lidar, sim.T_cam_lidar_true, sim.dataset.camera, _object_points(sim)
+        )
+    )
+    raise typer.Exit(0 if result.quality_ok else 1)
+
+
+def _object_points(sim: Any) -> Any:
+    import numpy as np
+
+    return np.concatenate(
+        [sim.object_points(f.stem, n) for f in sim.dataset.frames for n in f.masks]
+    )

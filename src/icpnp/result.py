@@ -53,6 +53,18 @@ class CalibrationResult:
     """(frame, object) -> indices of the object's points in the frame's scan (extraction only)."""
 
     @property
+    def verdict(self) -> str:
+        """``PASS`` (use it), ``WARN`` (usable, read the warnings) or ``FAIL`` (do not use it)."""
+        if not self.quality_ok:
+            return "FAIL"
+        return "WARN" if self.warnings else "PASS"
+
+    @property
+    def verdict_reasons(self) -> list[str]:
+        """Why the verdict is not PASS: the failed checks, then the warnings."""
+        return list(self.quality_reasons) + list(self.warnings)
+
+    @property
     def mean_iou(self) -> float:
         return float(np.mean([o.iou for o in self.observations])) if self.observations else 0.0
 

@@ -57,13 +57,38 @@ def quat_xyzw_from_T(T: ArrayLike) -> FloatArray:
 
 
 def rpy_deg_from_R(R: ArrayLike) -> FloatArray:
-    """Roll, pitch, yaw in degrees (extrinsic x-y-z) of a rotation matrix."""
-    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_euler("xyz", degrees=True)
+    """Roll, pitch, yaw in degrees (extrinsic x-y-z: ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``).
+
+    Pitch lies in [-90, 90], roll and yaw in [-180, 180]. Recomposing gives R back to rounding
+    also at and near pitch +-90 deg (gimbal lock, where scipy's ``as_euler`` loses up to 1e-8 and
+    warns): yaw comes from the first column, then roll and pitch from ``Rz(-yaw) @ R``, which is
+    ``Ry(pitch) @ Rx(roll)`` for any yaw when the first column is (0, 0, +-1); yaw is 0 there.
+    """
+    R = np.asarray(R, dtype=float).reshape(3, 3)
+    yaw = np.arctan2(R[1, 0], R[0, 0]) if np.hypot(R[1, 0], R[0, 0]) > 1e-12 else 0.0
+    c, s = np.cos(yaw), np.sin(yaw)
+    # Rz(-yaw) @ R = [[cp, sp sr, sp cr], [0, cr, -sr], [-sp, cp sr, cp cr]]
+    cos_pitch = c * R[0, 0] + s * R[1, 0]
+    cos_roll = c * R[1, 1] - s * R[0, 1]
+    sin_roll = s * R[0, 2] - c * R[1, 2]
+    pitch = np.arctan2(-R[2, 0], cos_pitch)
+    roll = np.arctan2(sin_roll, cos_roll)
+    return np.degrees(np.array([roll, pitch, yaw])) + 0.0  # + 0.0: no "-0.0" in files
 
 
 def R_from_rpy_deg(rpy_deg: ArrayLike) -> FloatArray:
     """Rotation matrix from roll, pitch, yaw in degrees (extrinsic x-y-z)."""
     return Rotation.from_euler("xyz", np.asarray(rpy_deg, dtype=float), degrees=True).as_matrix()
+
+
+T_BODY_OPTICAL: FloatArray = np.array(
+    [[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
+"""Camera optical frame -> camera body frame (REP 103/105; ROS ``camera_link`` ->
+``camera_optical_frame``): ``p_body = T_BODY_OPTICAL @ p_optical``. Optical axes x right, y down,
+z forward; body axes x forward, y left, z up; so optical z = body x, optical x = body -y, optical
+y = body -z (quaternion xyzw (-0.5, 0.5, -0.5, 0.5), rpy (-90, 0, -90) deg)."""
+T_BODY_OPTICAL.setflags(write=False)
 
 
 def T_from_rotvec(rotvec_rad: ArrayLike, translation: ArrayLike) -> FloatArray:

@@ -83,6 +83,7 @@ def test_written_file_fills_every_field(tmp_path: Path) -> None:
         "quaternion_xyzw",
         "T_lidar_cam",
         "camera_in_lidar",
+        "camera_link_in_lidar",
         "icpnp",
     ]
     assert doc["icpnp"] == {"method": "icpnp", "converged": True}

@@ -13,7 +13,18 @@ import sys
 
 import typer
 
-from icpnp.cli import calibrate, simulate  # noqa: F401  (registers the commands)
+from icpnp.cli import (  # noqa: F401  (registers the commands)
+    calibrate,
+    export,
+    simulate,
+)
+    calibrate,
+    convert,
+    export,
+    formats,
+    label,
+    simulate,
+)
 from icpnp.cli._common import app
 
 

@@ -1,8 +1,9 @@
 """The extrinsic YAML file: input of ``--init``, output of ``calibrate``.
 
 Schema (reading needs only ``T_cam_lidar``, or ``translation`` + ``quaternion_xyzw``, or
-``T_lidar_cam``, or ``camera_in_lidar``; when several are given they must agree to 1e-4; writing
-fills every field, at full float64 precision)::
+``T_lidar_cam``, or ``camera_in_lidar`` / ``camera_link_in_lidar`` with ``position_m`` and
+``quaternion_xyzw`` or ``rpy_deg``; when several are given they must agree to 1e-4; writing fills
+every field, at full float64 precision)::
 
     T_cam_lidar:             # 4x4 rows: p_cam = T_cam_lidar * p_lidar
       - [r00, r01, r02, tx]
@@ -13,8 +14,15 @@ fills every field, at full float64 precision)::
     camera_in_lidar:         # the same pose, as people measure a mounting
       position_m: [x, y, z]  # camera optical centre in lidar axes (x forward, y left, z up)
       quaternion_xyzw: [...]
+      rpy_deg: [roll, pitch, yaw]   # fixed axes x-y-z (URDF/ROS): R = Rz(yaw) Ry(pitch) Rx(roll)
+    camera_link_in_lidar:    # pose of the camera body frame (ROS camera_link), same fields
+      position_m: [...]      # (= camera_in_lidar's: the body frame shares the optical origin)
+      quaternion_xyzw: [...]
+      rpy_deg: [...]         # (0, 0, 0) for a camera looking along lidar x, upright
 
-Frames: lidar x forward, y left, z up; camera optical x right, y down, z forward.
+Frames: lidar x forward, y left, z up; camera optical x right, y down, z forward; camera body
+(REP 103, ``camera_link``) x forward, y left, z up: ``T_lidar_cam = T_lidar_camlink @
+T_BODY_OPTICAL`` (:data:`icpnp.geometry.T_BODY_OPTICAL`).
 """
 
 from __future__ import annotations
@@ -29,17 +37,25 @@ import yaml
 from icpnp.dataset.files import atomic_write_text, read_yaml
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import (
+    T_BODY_OPTICAL,
+    R_from_rpy_deg,
     T_from_quat_xyzw,
     invert_T,
     is_rigid,
+    make_T,
     orthonormalize_T,
     quat_xyzw_from_T,
+    rpy_deg_from_R,
 )
 
 HEADER = (
     "# icpnp extrinsic: p_cam = T_cam_lidar * p_lidar\n"
     "# camera optical frame: x right, y down, z forward; lidar frame: x forward, y left, z up\n"
     "# T_lidar_cam is the inverse (the camera's pose in the lidar frame); units: metres\n"
+    "# camera_in_lidar: that pose as position + rotation; camera_link_in_lidar: the pose of the\n"
+    "# camera body frame (ROS camera_link: x forward, y left, z up) in the lidar frame\n"
+    "# rpy_deg: roll, pitch, yaw in degrees, fixed axes x-y-z as in URDF/ROS,\n"
+    "# R = Rz(yaw) Ry(pitch) Rx(roll)\n"
 )
 
 
@@ -76,6 +92,42 @@ def _as_pose(quat_xyzw: Any, translation: Any, key: str, path: Path) -> np.ndarr
         raise DatasetError(f"{path}: '{key}': {err}") from err
 
 
+def _as_rpy_pose(rpy_deg: Any, translation: Any, key: str, path: Path) -> np.ndarray:
+    """T from roll, pitch, yaw in degrees (fixed axes x-y-z) and a translation (3,), finite."""
+    try:
+        rpy = np.asarray(rpy_deg, dtype=float).reshape(3)
+        t = np.asarray(translation, dtype=float).reshape(3)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(
+            f"{path}: '{key}' needs a position_m of 3 numbers and an rpy_deg of 3"
+        ) from err
+    if not np.all(np.isfinite(rpy)) or not np.all(np.isfinite(t)):
+        raise DatasetError(
+            f"{path}: '{key}' is not finite: position_m {t.tolist()}, rpy_deg {rpy.tolist()}"
+        )
+    return make_T(R_from_rpy_deg(rpy), t)
+
+
+def _mounting_poses(doc: dict[str, Any], path: Path) -> list[tuple[str, np.ndarray]]:
+    """T_cam_lidar of the camera_in_lidar / camera_link_in_lidar blocks (quaternion, rpy)."""
+    found: list[tuple[str, np.ndarray]] = []
+    for block, T_frame_cam in (
+        ("camera_in_lidar", np.eye(4)),
+        ("camera_link_in_lidar", T_BODY_OPTICAL),
+    ):
+        pose = doc.get(block)
+        if not isinstance(pose, dict) or "position_m" not in pose:
+            continue
+        if "quaternion_xyzw" in pose:
+            T_lidar_frame = _as_pose(pose["quaternion_xyzw"], pose["position_m"], block, path)
+            found.append((block, invert_T(T_lidar_frame @ T_frame_cam)))
+        if "rpy_deg" in pose:
+            key = f"{block}.rpy_deg"
+            T_lidar_frame = _as_rpy_pose(pose["rpy_deg"], pose["position_m"], key, path)
+            found.append((key, invert_T(T_lidar_frame @ T_frame_cam)))
+    return found
+
+
 def _representations(doc: dict[str, Any], path: Path) -> list[tuple[str, np.ndarray]]:
     """Every T_cam_lidar the mapping spells out, in order of precedence."""
     found: list[tuple[str, np.ndarray]] = []
@@ -86,12 +138,7 @@ def _representations(doc: dict[str, Any], path: Path) -> list[tuple[str, np.ndar
     if "translation" in doc and "quaternion_xyzw" in doc:
         key = "translation + quaternion_xyzw"
         found.append((key, _as_pose(doc["quaternion_xyzw"], doc["translation"], key, path)))
-    pose = doc.get("camera_in_lidar")
-    if isinstance(pose, dict) and "position_m" in pose and "quaternion_xyzw" in pose:
-        key = "camera_in_lidar"
-        T_lidar_cam = _as_pose(pose["quaternion_xyzw"], pose["position_m"], key, path)
-        found.append((key, invert_T(T_lidar_cam)))
-    return found
+    return found + _mounting_poses(doc, path)
 
 
 def extrinsic_from_dict(doc: Any, path: Path) -> np.ndarray:
@@ -105,8 +152,8 @@ def extrinsic_from_dict(doc: Any, path: Path) -> np.ndarray:
     found = _representations(doc, path)
     if not found:
         raise DatasetError(
-            f"{path}: no T_cam_lidar (or translation + quaternion_xyzw, or T_lidar_cam) "
-            "in the extrinsic file"
+            f"{path}: no T_cam_lidar (or translation + quaternion_xyzw, T_lidar_cam, "
+            "camera_in_lidar, camera_link_in_lidar) in the extrinsic file"
         )
     key, T = found[0]
     for other, T_other in found[1:]:
@@ -136,6 +183,14 @@ def _rows(T: np.ndarray) -> list[list[float]]:
     return [_floats(row) for row in T]
 
 
+def _pose(T_lidar_frame: np.ndarray) -> dict[str, list[float]]:
+    return {
+        "position_m": _floats(T_lidar_frame[:3, 3]),
+        "quaternion_xyzw": _floats(quat_xyzw_from_T(T_lidar_frame)),
+        "rpy_deg": _floats(rpy_deg_from_R(T_lidar_frame[:3, :3])),
+    }
+
+
 def extrinsic_to_dict(
     T_cam_lidar: np.ndarray, extra: dict[str, Any] | None = None
 ) -> dict[str, Any]:
@@ -151,10 +206,8 @@ def extrinsic_to_dict(
         "translation": _floats(T[:3, 3]),
         "quaternion_xyzw": _floats(quat_xyzw_from_T(T)),
         "T_lidar_cam": _rows(T_lidar_cam),
-        "camera_in_lidar": {
-            "position_m": _floats(T_lidar_cam[:3, 3]),
-            "quaternion_xyzw": _floats(quat_xyzw_from_T(T_lidar_cam)),
-        },
+        "camera_in_lidar": _pose(T_lidar_cam),
+        "camera_link_in_lidar": _pose(T_lidar_cam @ invert_T(T_BODY_OPTICAL)),
     }
     clash = sorted(set(doc) & set(extra or {}))
     if clash:

@@ -15,7 +15,9 @@ import typer
 
 from icpnp.cli import (  # noqa: F401  (registers the commands)
     calibrate,
+    convert,
     export,
+    formats,
     simulate,
 )
     calibrate,

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
@@ -91,6 +94,7 @@ MaskIdOpt = Annotated[
     list[int] | None,
     typer.Option(
         "--mask-id",
+        metavar="ID",
         help="Masks are instance-id PNGs: take this id as an object (repeatable).",
         rich_help_panel=_IN,
     ),
@@ -116,6 +120,15 @@ KittiCameraOpt = Annotated[
     typer.Option(help="KITTI camera: image_02, image_03, image_00, image_01.", rich_help_panel=_IN),
 ]
 
+MaxFramesOpt = Annotated[
+    int | None,
+    typer.Option(
+        min=1,
+        help="Keep at most this many frames, evenly spaced (bags: before decoding).",
+        rich_help_panel=_IN,
+    ),
+]
+
 
 def read_options(
     camera: Path | None = None,
@@ -128,6 +141,7 @@ def read_options(
     mask_topic: str | None = None,
     max_offset_ms: float = 5.0,
     kitti_camera: str = "image_02",
+    max_frames: int | None = None,
 ) -> Any:
     """The :class:`~icpnp.dataset.types.ReadOptions` of the shared input flags."""
     from icpnp.dataset.types import ReadOptions
@@ -143,4 +157,24 @@ def read_options(
         mask_topic=mask_topic,
         max_offset_ms=max_offset_ms,
         kitti_camera=kitti_camera,
+        max_frames=max_frames,
     )
+
+
+@contextmanager
+def progress_display(enabled: bool = True) -> Iterator[Callable[[str], None]]:
+    """A spinner on stderr showing the running stage and the time spent so far; a no-op when
+    disabled (``--quiet``, ``--json``) or when stderr is not a terminal (logs, CI, pipes)."""
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    if not enabled or not console.is_terminal:
+        yield lambda stage: None
+        return
+    t0 = time.perf_counter()
+    with console.status("starting") as status:
+
+        def update(stage: str) -> None:
+            status.update(f"{stage}  [dim]({time.perf_counter() - t0:.1f} s)[/dim]")
+
+        yield update

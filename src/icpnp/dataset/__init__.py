@@ -13,6 +13,15 @@ from pathlib import Path
 
 from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
+from icpnp.dataset.kitti import (
+    looks_like_kitti_object,
+    looks_like_kitti_raw,
+    read_kitti_object,
+    read_kitti_raw,
+)
+from icpnp.dataset.masks import apply_mask_sources
+from icpnp.dataset.mmdet3d import looks_like_mmdet3d, read_mmdet3d
+from icpnp.dataset.rosbag import looks_like_rosbag, read_rosbag
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
@@ -40,6 +49,36 @@ READERS: dict[str, Reader] = {
         lambda p, o: read_calibanything(p),
         "one CalibAnything frame folder: calib.txt (K, D, T) + calib.pcd + calib.jpg|png + masks/",
     ),
+    "rosbag": Reader(
+        "rosbag",
+        looks_like_rosbag,
+        lambda p, o: read_rosbag(p, o),
+        "ROS1 .bag, ROS2 bag folder (sqlite3 or mcap) or .db3/.mcap file: PointCloud2 + Image/"
+        "CompressedImage + CameraInfo topics paired by stamp (needs icpnp[ros])",
+    ),
+    "kitti-raw": Reader(
+        "kitti-raw",
+        looks_like_kitti_raw,
+        lambda p, o: read_kitti_raw(p, o),
+        "KITTI raw drive folder ..._sync/: image_02/data/*.png + velodyne_points/data/*.bin, "
+        "calib_cam_to_cam.txt + calib_velo_to_cam.txt there or in the date folder "
+        "(--kitti-camera picks image_00..03); masks from --masks/--boxes",
+    ),
+    "kitti-object": Reader(
+        "kitti-object",
+        looks_like_kitti_object,
+        lambda p, o: read_kitti_object(p, o),
+        "KITTI object folder (velodyne/, image_2/, calib/, label_2/; or one frame's file in it; "
+        "or flat <stem>.bin/.png/.txt): one calib for all frames read; masks by GrabCut in the "
+        "label_2 boxes unless --masks/--boxes",
+    ),
+    "mmdet3d": Reader(
+        "mmdet3d",
+        looks_like_mmdet3d,
+        lambda p, o: read_mmdet3d(p, o),
+        "mmdetection3d info .pkl (or a folder with one) and the scans/images beside it: "
+        "cam2img + lidar2cam per camera (CAM_FRONT/CAM2 by default, --kitti-camera CAM_BACK...)",
+    ),
 }
 """Registered formats, by the name ``--format`` accepts."""
 
@@ -53,6 +92,8 @@ def load_dataset(
         path: a dataset folder (or file, for formats that are files).
         format: one of :data:`READERS`; detected from the path when None.
         options: reader options (topics, mask sources, camera override); defaults when None.
+            The mask sources (``masks``, ``boxes``) apply to every reader's frames
+            (:func:`icpnp.dataset.masks.apply_mask_sources`).
     Raises:
         DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
     """
@@ -65,13 +106,13 @@ def load_dataset(
             raise DatasetError(
                 f"unknown dataset format {format!r}; choose one of {', '.join(READERS)}"
             )
-        return READERS[format].read(p, opts)
+        return apply_mask_sources(READERS[format].read(p, opts), opts)
     for reader in READERS.values():
         if reader.detect(p):
-            return reader.read(p, opts)
+            return apply_mask_sources(reader.read(p, opts), opts)
     if p.is_dir() and any((p / n).exists() for n in ("camera.yaml", "lidar", "masks")):
         # an incomplete icpnp layout: let the reader name what is missing
-        return read_folder(p, opts)
+        return apply_mask_sources(read_folder(p, opts), opts)
     raise DatasetError(
         f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and "
         "masks/ folders)"

@@ -5,10 +5,12 @@
     DATA/images/<stem>.png|.jpg             optional when masks are given
     DATA/masks/<stem>.png                   nonzero = the target object
     DATA/masks/<stem>/<name>.png            or several objects in one frame, one file each
+                                            (with --mask-id: instance-id PNGs, objects id<k>)
     DATA/objects/<stem>.pcd                 optional: the object's own lidar points (any cloud
     DATA/objects/<stem>/<name>.pcd          format); when given, extraction is skipped for it
 
 Frames pair by stem. A scan without masks is skipped with a warning; masks without a scan too.
+With ``--masks`` or ``--boxes`` masks/ is not needed (nor read): those sources give the masks.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info, write_camera_info
 from icpnp.dataset.files import atomic_write_bytes
+from icpnp.dataset.masks import (
+    check_ids_seen,
+    check_mask_ids,
+    read_mask_file,
+    select_frames,
+)
 from icpnp.dataset.pointcloud import PointCloud, read_point_cloud, write_point_cloud
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
@@ -88,23 +96,28 @@ def read_image(path: Path, camera: Camera) -> NDArray[np.uint8]:
 
 
 def _masks_of(
-    root: Path, stem: str, camera: Camera
+    root: Path, stem: str, camera: Camera, mask_id: tuple[int, ...] | None = None
 ) -> tuple[dict[str, NDArray[np.bool_]], dict[str, Path]]:
     # the same (case-insensitive) suffix match that found the frame's masks in read_folder
     single = _by_stem(root / "masks", IMAGE_SUFFIXES).get(stem)
     folder = root / "masks" / stem
     if single is not None and folder.is_dir():
         raise DatasetError(f"{folder}: both {single.name} and a folder of masks for frame '{stem}'")
-    if single is not None:
-        return {SINGLE_OBJECT: read_mask(single, camera)}, {f"mask:{SINGLE_OBJECT}": single}
+    files = {SINGLE_OBJECT: single} if single is not None else _by_stem(folder, IMAGE_SUFFIXES)
     masks, sources = {}, {}
-    for name, p in _by_stem(folder, IMAGE_SUFFIXES).items():
-        masks[name] = read_mask(p, camera)
-        sources[f"mask:{name}"] = p
+    for name, p in files.items():
+        if mask_id is None:
+            found = {name: read_mask(p, camera)}
+        else:  # instance-id PNGs: one object id<k> per requested id present in the file
+            found = read_mask_file(p, camera.width, camera.height, mask_id, name)
+        masks.update(found)
+        sources.update({f"mask:{key}": p for key in found})
     return masks, sources
 
 
-def _object_clouds_of(root: Path, stem: str, names: list[str]) -> dict[str, PointCloud]:
+def _object_clouds_of(root: Path, stem: str, names: list[str] | None) -> dict[str, PointCloud]:
+    """Object clouds of a frame; each must have a mask among ``names`` (None: not checked, the
+    masks come later from a mask source, which keeps the clouds of its objects)."""
     base = root / "objects"
     if not base.is_dir():
         return {}
@@ -114,16 +127,30 @@ def _object_clouds_of(root: Path, stem: str, names: list[str]) -> dict[str, Poin
     if single is not None:
         per_name = {SINGLE_OBJECT: single, **per_name}
     for name, p in per_name.items():
-        if name not in names:
+        if names is not None and name not in names:
             raise DatasetError(f"{p}: object cloud '{name}' has no mask in frame '{stem}'")
         out[name] = read_point_cloud(p)
     return out
 
 
+def _own_mask_stems(root: Path, scans: dict[str, Path]) -> list[str]:
+    """Stems with both a scan and masks/ entries (the others are logged and skipped)."""
+    mask_stems = set(_by_stem(root / "masks", IMAGE_SUFFIXES))
+    if (root / "masks").is_dir():
+        mask_stems |= {p.name for p in (root / "masks").iterdir() if p.is_dir()}
+    for stem in sorted(set(scans) - mask_stems):
+        log.warning("%s: no mask for this scan; frame '%s' skipped", scans[stem], stem)
+    for stem in sorted(mask_stems - set(scans)):
+        log.warning("%s: masks without a lidar scan; frame '%s' skipped", root / "masks", stem)
+    return sorted(set(scans) & mask_stems)
+
+
 def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read a dataset in the folder layout (see the module docstring).
 
-    ``options.camera`` replaces camera.yaml when given.
+    ``options.camera`` replaces camera.yaml when given. With a mask source (``options.masks``
+    or ``options.boxes``, applied by :func:`icpnp.dataset.load_dataset`) masks/ is not read: the
+    frames are the scans that source covers.
     """
     root = Path(path)
     opts = options or ReadOptions()
@@ -134,18 +161,16 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
         raise DatasetError(f"{root / 'lidar'}: missing folder of lidar scans")
     scans = _by_stem(root / "lidar", CLOUD_SUFFIXES)
     images = _by_stem(root / "images", IMAGE_SUFFIXES)
-    mask_stems = set(_by_stem(root / "masks", IMAGE_SUFFIXES))
-    if (root / "masks").is_dir():
-        mask_stems |= {p.name for p in (root / "masks").iterdir() if p.is_dir()}
-    for stem in sorted(set(scans) - mask_stems):
-        log.warning("%s: no mask for this scan; frame '%s' skipped", scans[stem], stem)
-    for stem in sorted(mask_stems - set(scans)):
-        log.warning("%s: masks without a lidar scan; frame '%s' skipped", root / "masks", stem)
-    frames = []
-    for stem in sorted(set(scans) & mask_stems):
-        masks, sources = _masks_of(root, stem, camera)
-        if not masks:
-            log.warning("%s: empty mask folder; frame '%s' skipped", root / "masks" / stem, stem)
+    own = opts.masks is None and opts.boxes is None
+    if own and opts.mask_id is not None:
+        check_mask_ids(opts.mask_id)
+    frames, seen = [], set()
+    for stem in _own_mask_stems(root, scans) if own else select_frames(sorted(scans), opts):
+        masks, sources = _masks_of(root, stem, camera, opts.mask_id) if own else ({}, {})
+        seen |= set(masks)
+        if own and not masks:
+            what = "none of the requested instance ids" if opts.mask_id else "empty mask folder"
+            log.warning("%s: %s; frame '%s' skipped", root / "masks" / stem, what, stem)
             continue
         cloud = read_point_cloud(scans[stem])
         if len(cloud) == 0:
@@ -154,8 +179,13 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
         sources["lidar"] = scans[stem]
         if stem in images:
             sources["image"] = images[stem]
-        objects = _object_clouds_of(root, stem, list(masks))
+        objects = _object_clouds_of(root, stem, list(masks) if own else None)
         frames.append(Frame(stem, cloud, masks, image, objects, None, sources))
+    if own and opts.mask_id is not None:
+        check_ids_seen(root / "masks", opts.mask_id, seen)
+    if not frames and not own:
+        given = " and ".join(str(p) for p in (opts.masks, opts.boxes) if p is not None)
+        raise DatasetError(f"{given}: no frame of the dataset gets a mask (none of {root})")
     if not frames:
         raise DatasetError(
             f"{root}: no frame has both lidar/<stem>.{{pcd,ply,bin,npy}} and masks/<stem>.png "

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.dataset.pointcloud import PointCloud
+from icpnp.errors import ConfigError
 
 SINGLE_OBJECT = "object"
 """Object name given to ``masks/<stem>.png`` (one object per frame)."""
@@ -86,6 +87,9 @@ class ReadOptions:
         max_offset_ms: largest lidar-image time offset accepted when pairing bag messages.
         kitti_camera: which KITTI camera: ``image_02`` (left colour, default), ``image_03``,
             ``image_00`` or ``image_01`` (grey).
+        max_frames: keep at most this many frames, evenly spaced over the recording (first and
+            last included); None = all. Readers of long recordings (bags) apply it before
+            decoding, so a 10 Hz bag of thousands of scans stays small; see :meth:`keep`.
     """
 
     camera: Path | None = None
@@ -98,3 +102,20 @@ class ReadOptions:
     mask_topic: str | None = None
     max_offset_ms: float = 5.0
     kitti_camera: str = "image_02"
+    max_frames: int | None = None
+
+    def keep(self, n: int) -> list[int]:
+        """Indices (ascending) of the frames :attr:`max_frames` keeps out of ``n`` candidates.
+
+        Keeping again from the kept frames keeps them all, so applying it twice is harmless.
+
+        Raises:
+            ConfigError: ``max_frames`` is below 1.
+        """
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ConfigError(f"max_frames must be at least 1, got {self.max_frames}")
+        if self.max_frames is None or n <= self.max_frames:
+            return list(range(n))
+        if self.max_frames == 1:
+            return [0]
+        return sorted({round(i * (n - 1) / (self.max_frames - 1)) for i in range(self.max_frames)})

@@ -1,0 +1,259 @@
+"""2D boxes from detectors and labels, and their masks by GrabCut inside the box.
+
+Most detectors give boxes, not masks. Three box formats are read:
+
+* icpnp JSON: ``{"<stem>": [{"name": "car", "box_px": [x_min, y_min, x_max, y_max]}, ...]}``;
+* icpnp text: one box a line, ``<stem> <name> <x_min> <y_min> <x_max> <y_max>`` (blank lines
+  and lines starting with ``#`` are ignored);
+* a KITTI ``label_2`` folder: ``<stem>.txt`` with KITTI's 15 (or 16, with a score) fields a line;
+  ``DontCare`` lines are skipped and objects are named ``<Type>-<k>`` (``Pedestrian-0``, ``Car-1``:
+  the k-th object of that type in the file). KITTI object labels carry no track id: the same
+  name in two frames is not known to be the same object.
+
+Box coordinates are pixels with pixel centres at integers (OpenCV's and KITTI's convention); a
+box covers every pixel it touches. A box becomes a mask by :func:`box_mask`: ``cv2.grabCut``
+initialised with the box as the probable-foreground rectangle (the pixels around it, definite
+background, give the background colour model), a few iterations, then the largest connected
+component. Boxes too small for GrabCut, masks that fill too little of their box or do not span
+it (a box is tight around its object), give no mask (the caller logs why): a filled rectangle or
+a torso would be a wrong silhouette.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.errors import DatasetError
+
+BOX_TOLERANCE_PX = 2.0
+"""How far a box may reach beyond the image before it is an error (it is clipped), pixels."""
+MIN_BOX_SIDE_PX = 10
+"""Boxes with a side shorter than this give no mask (GrabCut has too few pixels to model)."""
+GRABCUT_ITERATIONS = 5
+"""GrabCut iterations per box."""
+GRABCUT_MARGIN = 0.25
+"""Background band around the box given to GrabCut, as a fraction of the box's larger side."""
+MIN_FILL = 0.05
+"""A GrabCut mask covering less than this fraction of its box counts as "no object found"."""
+MIN_EXTENT = 0.8
+"""A box is tight around its object, so the mask must span at least this fraction of the box's
+width and of its height; a shorter mask means GrabCut took part of the object for background
+(dark trousers before a dark background: the mask would be a torso) and is refused."""
+
+KITTI_DONT_CARE = "DontCare"
+"""KITTI label type of regions without labels (never turned into masks)."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """One 2D box of one object in one frame.
+
+    Attributes:
+        name: the object's name (the mask's key in :attr:`Frame.masks`).
+        box_px: (x_min, y_min, x_max, y_max), pixels.
+        source: the file it was read from (for messages).
+    """
+
+    name: str
+    box_px: tuple[float, float, float, float]
+    source: Path
+
+
+def _box(values: object, name: str, source: Path, where: str) -> Box:
+    try:
+        coords = tuple(float(v) for v in values)  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{source}: {where}: box_px must be 4 numbers") from err
+    if len(coords) != 4 or not np.all(np.isfinite(coords)):
+        raise DatasetError(f"{source}: {where}: box_px must be 4 finite numbers, got {values!r}")
+    x0, y0, x1, y1 = coords
+    if not (x1 > x0 and y1 > y0):
+        raise DatasetError(
+            f"{source}: {where}: box_px {list(coords)} needs x_min < x_max and y_min < y_max"
+        )
+    if not name or len(name.split()) != 1 or "/" in name or "\\" in name:
+        raise DatasetError(f"{source}: {where}: bad object name {name!r} (no spaces or slashes)")
+    return Box(name, (x0, y0, x1, y1), source)
+
+
+def _add(out: dict[str, list[Box]], stem: str, box: Box, where: str) -> None:
+    boxes = out.setdefault(stem, [])
+    if any(b.name == box.name for b in boxes):
+        raise DatasetError(f"{box.source}: {where}: frame '{stem}' has two boxes named {box.name}")
+    boxes.append(box)
+
+
+def read_boxes_json(path: Path) -> dict[str, list[Box]]:
+    """Boxes of an icpnp JSON box file (see the module docstring), by frame stem."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read the box file ({err})") from err
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path}: not valid JSON (line {err.lineno}: {err.msg})") from err
+    if not isinstance(data, dict):
+        raise DatasetError(f"{path}: expected an object {{'<stem>': [boxes]}} at the top")
+    out: dict[str, list[Box]] = {}
+    for stem, entries in data.items():
+        if not isinstance(entries, list):
+            raise DatasetError(f"{path}: frame '{stem}': expected a list of boxes")
+        for k, entry in enumerate(entries):
+            where = f"frame '{stem}' box {k}"
+            if not isinstance(entry, dict) or set(entry) != {"name", "box_px"}:
+                raise DatasetError(f"{path}: {where}: expected {{'name': ..., 'box_px': [4]}}")
+            _add(out, str(stem), _box(entry["box_px"], str(entry["name"]), path, where), where)
+    return out
+
+
+def read_boxes_text(path: Path) -> dict[str, list[Box]]:
+    """Boxes of an icpnp text box file (``stem name x_min y_min x_max y_max`` a line)."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read the box file ({err})") from err
+    out: dict[str, list[Box]] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        parts = line.split()
+        where = f"line {lineno}"
+        if len(parts) != 6:
+            raise DatasetError(
+                f"{path}: {where}: expected 'stem name x_min y_min x_max y_max', got {line!r}"
+            )
+        _add(out, parts[0], _box(parts[2:], parts[1], path, where), where)
+    return out
+
+
+def read_label_2_file(path: Path) -> list[Box]:
+    """The boxes of one KITTI ``label_2`` file (DontCare skipped), named ``<Type>-<k>``."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read the label file ({err})") from err
+    boxes: list[Box] = []
+    counts: dict[str, int] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) not in (15, 16):
+            raise DatasetError(
+                f"{path}: line {lineno}: a KITTI label has 15 or 16 fields, got {len(parts)}"
+            )
+        kind = parts[0]
+        if kind == KITTI_DONT_CARE:
+            continue
+        k = counts.get(kind, 0)
+        counts[kind] = k + 1
+        boxes.append(_box(parts[4:8], f"{kind}-{k}", path, f"line {lineno}"))
+    return boxes
+
+
+def read_label_2_folder(folder: Path) -> dict[str, list[Box]]:
+    """Boxes of a KITTI ``label_2`` folder (``<stem>.txt``), by frame stem."""
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix == ".txt")
+    if not files:
+        raise DatasetError(f"{folder}: no KITTI label file (<stem>.txt) in the box folder")
+    return {p.stem: read_label_2_file(p) for p in files}
+
+
+def read_boxes(path: str | os.PathLike[str]) -> dict[str, list[Box]]:
+    """Read 2D boxes: a JSON file (``.json``), a text file, or a KITTI ``label_2`` folder.
+
+    Returns:
+        frame stem -> its boxes (in file order).
+    Raises:
+        DatasetError: missing or malformed file (named, with the line or entry).
+    """
+    p = Path(path)
+    if p.is_dir():
+        return read_label_2_folder(p)
+    if not p.is_file():
+        raise DatasetError(f"{p}: no such box file or label_2 folder")
+    return read_boxes_json(p) if p.suffix.lower() == ".json" else read_boxes_text(p)
+
+
+def box_pixels(box: Box, width: int, height: int) -> tuple[int, int, int, int]:
+    """The pixel rectangle (x0, y0, x1, y1), inclusive, a box covers in a ``width`` x ``height``
+    image (clipped to it).
+
+    Raises:
+        DatasetError: the box reaches more than :data:`BOX_TOLERANCE_PX` beyond the image.
+    """
+    x_min, y_min, x_max, y_max = box.box_px
+    tol = BOX_TOLERANCE_PX
+    if x_min < -tol or y_min < -tol or x_max > width - 1 + tol or y_max > height - 1 + tol:
+        raise DatasetError(
+            f"{box.source}: box '{box.name}' {list(box.box_px)} lies outside the "
+            f"{width}x{height} image"
+        )
+    x0, y0 = max(int(np.floor(x_min)), 0), max(int(np.floor(y_min)), 0)
+    x1, y1 = min(int(np.ceil(x_max)), width - 1), min(int(np.ceil(y_max)), height - 1)
+    return x0, y0, x1, y1
+
+
+def box_mask(
+    image_bgr: NDArray[np.uint8], box: Box, iterations: int = GRABCUT_ITERATIONS
+) -> tuple[NDArray[np.bool_] | None, str]:
+    """The object's mask inside a box, by GrabCut (see the module docstring).
+
+    Args:
+        image_bgr: (H, W, 3) uint8 image the box is drawn on.
+        box: the object's box (checked against the image size).
+        iterations: GrabCut iterations.
+    Returns:
+        ((H, W) bool mask, "") or (None, why no mask was made) for boxes too small or too flat,
+        boxes that leave no background around them, or when GrabCut finds no object.
+    Raises:
+        DatasetError: the box lies outside the image.
+    """
+    height, width = image_bgr.shape[:2]
+    x0, y0, x1, y1 = box_pixels(box, width, height)
+    bw, bh = x1 - x0 + 1, y1 - y0 + 1
+    if min(bw, bh) < MIN_BOX_SIDE_PX:
+        return None, f"box is {bw}x{bh} px, smaller than {MIN_BOX_SIDE_PX} px on a side"
+    margin = int(np.ceil(GRABCUT_MARGIN * max(bw, bh)))
+    X0, Y0 = max(x0 - margin, 0), max(y0 - margin, 0)
+    X1, Y1 = min(x1 + margin, width - 1), min(y1 + margin, height - 1)
+    if (x0, y0, x1, y1) == (X0, Y0, X1, Y1):
+        return None, "box covers the whole image: no background for GrabCut"
+    roi = np.ascontiguousarray(image_bgr[Y0 : Y1 + 1, X0 : X1 + 1])
+    labels = np.zeros(roi.shape[:2], np.uint8)
+    bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    cv2.setRNGSeed(0)  # GrabCut's k-means start is random: same input, same mask
+    try:
+        cv2.grabCut(
+            roi, labels, (x0 - X0, y0 - Y0, bw, bh), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT
+        )
+    except cv2.error as err:
+        return None, f"GrabCut failed ({str(err).strip().splitlines()[-1]})"
+    fg = largest_component((labels == cv2.GC_FGD) | (labels == cv2.GC_PR_FGD))
+    if fg.sum() < MIN_FILL * bw * bh:
+        return None, f"GrabCut found no object (under {MIN_FILL:.0%} of the box)"
+    ys, xs = np.nonzero(fg)
+    span_x, span_y = (np.ptp(xs) + 1) / bw, (np.ptp(ys) + 1) / bh
+    if min(span_x, span_y) < MIN_EXTENT:
+        return None, (
+            f"GrabCut's mask spans only {span_x:.0%} x {span_y:.0%} of the box (a box is tight "
+            "around its object: part of it was taken for background)"
+        )
+    mask = np.zeros((height, width), bool)
+    mask[Y0 : Y1 + 1, X0 : X1 + 1] = fg
+    return mask, ""
+
+
+def largest_component(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The largest 8-connected component of a bool mask (all False when the mask is empty)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return np.asarray(labels == k, dtype=bool)

@@ -1,0 +1,331 @@
+"""Masks from what users have, applied to any reader's dataset (:func:`apply_mask_sources`).
+
+Sources (``icpnp calibrate`` flags ``--masks``, ``--mask-id``, ``--boxes``):
+
+* a mask folder (:attr:`ReadOptions.masks`): ``<stem>.png`` (one object, named
+  :data:`~icpnp.dataset.types.SINGLE_OBJECT`) or ``<stem>/<name>.png`` (several objects), stems as
+  the reader names frames. Binary masks: nonzero (any channel) = object.
+* instance-id masks (:attr:`ReadOptions.mask_id`): the PNGs (8 or 16 bit, one channel, or three
+  equal channels) hold an instance id per pixel, 0 = background; each requested id k becomes the
+  object ``id<k>`` (``<name>-id<k>`` for ``<stem>/<name>.png``). An id missing from a frame is
+  normal (the object is out of view there); an id found in no frame at all is an error. The icpnp
+  folder layout's own ``masks/`` read them the same way (:func:`read_mask_file`).
+* 2D boxes (:attr:`ReadOptions.boxes`, formats in :mod:`icpnp.dataset.boxes`), each turned into a
+  mask by GrabCut inside the box on the frame's image.
+
+When a source is given it replaces the masks the reader found: every frame's masks become the
+union of the sources' masks for its stem (one name in two sources is an error). Frames left
+without a mask are dropped, with one summary log line; no frame with a mask at all is an error, so
+is a mask or box for a stem the dataset has no frame of, an empty mask, or a mask whose size is
+not the camera's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.dataset.boxes import Box, box_mask, read_boxes
+from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
+from icpnp.errors import ConfigError, DatasetError
+
+log = logging.getLogger(__name__)
+
+MASK_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+"""Image suffixes accepted as masks (lossless PNG recommended)."""
+
+Masks = dict[str, NDArray[np.bool_]]
+Sources = dict[str, Path]
+
+
+def _imread(path: Path) -> NDArray[np.generic]:
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DatasetError(f"{path}: cannot read the mask image (missing, corrupt or not an image)")
+    return np.asarray(img)
+
+
+def _check_size(path: Path, shape: tuple[int, ...], width: int, height: int) -> None:
+    if shape[:2] != (height, width):
+        raise DatasetError(
+            f"{path}: mask is {shape[1]}x{shape[0]} but the camera image is {width}x{height}"
+        )
+
+
+def binary_mask(path: Path, width: int, height: int) -> NDArray[np.bool_]:
+    """A binary mask image: nonzero (any colour channel; alpha for alpha-only PNGs) = object.
+
+    Raises:
+        DatasetError: unreadable, not ``width`` x ``height``, or empty (the file is named).
+    """
+    img = _imread(path)
+    if img.ndim == 3 and img.shape[2] == 4 and not img[:, :, :3].any():
+        mask = img[:, :, 3] != 0  # an alpha-only mask
+    else:
+        mask = img[:, :, :3].any(axis=2) if img.ndim == 3 else img != 0
+    _check_size(path, mask.shape, width, height)
+    if not mask.any():
+        raise DatasetError(f"{path}: mask is empty (no nonzero pixel); remove it or fix it")
+    return np.asarray(mask, dtype=bool)
+
+
+def instance_ids(path: Path, width: int, height: int) -> NDArray[np.integer]:
+    """The (H, W) instance ids of an 8- or 16-bit instance-id mask image.
+
+    Raises:
+        DatasetError: unreadable, wrong size, or not one channel (nor three equal channels).
+    """
+    img = _imread(path)
+    if img.ndim == 3:
+        if not all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, img.shape[2])):
+            raise DatasetError(
+                f"{path}: an instance-id mask must be one channel (8 or 16 bit), got "
+                f"{img.shape[2]} different channels"
+            )
+        img = img[:, :, 0]
+    if img.dtype not in (np.uint8, np.uint16):
+        raise DatasetError(f"{path}: an instance-id mask must be 8 or 16 bit, got {img.dtype}")
+    _check_size(path, img.shape, width, height)
+    return np.asarray(img)
+
+
+def check_mask_ids(ids: tuple[int, ...]) -> None:
+    """Reject instance ids that cannot be in an 8/16-bit id image (0 is the background)."""
+    bad = [k for k in ids if not 0 < int(k) < 65536]
+    if bad:
+        raise ConfigError(f"--mask-id {bad}: instance ids are 1..65535 (0 is the background)")
+
+
+def read_mask_file(
+    path: Path, width: int, height: int, mask_id: tuple[int, ...] | None, name: str
+) -> Masks:
+    """The masks one file gives.
+
+    Args:
+        path: a mask image.
+        width, height: the camera's image size, pixels.
+        mask_id: instance ids to take (the file is an instance-id image), or None (binary).
+        name: the object name of a binary mask; the prefix of ``id<k>`` names otherwise
+            (:data:`SINGLE_OBJECT` = no prefix).
+    Returns:
+        name -> (H, W) bool mask; with ``mask_id``, only the ids present in the file (maybe none).
+    """
+    if mask_id is None:
+        return {name: binary_mask(path, width, height)}
+    ids = instance_ids(path, width, height)
+    prefix = "" if name == SINGLE_OBJECT else f"{name}-"
+    out: Masks = {}
+    for k in mask_id:
+        m = ids == k
+        if m.any():
+            out[f"{prefix}id{k}"] = m
+    return out
+
+
+def check_ids_seen(where: Path, mask_id: tuple[int, ...], names: set[str]) -> None:
+    """Raise when a requested instance id is in no mask of any frame (``names``: objects made)."""
+    missing = [k for k in mask_id if not any(n == f"id{k}" or n.endswith(f"-id{k}") for n in names)]
+    if missing:
+        raise DatasetError(
+            f"{where}: instance id(s) {', '.join(map(str, missing))} appear in no mask of any frame"
+        )
+
+
+def _mask_entries(folder: Path) -> dict[str, list[tuple[str, Path]]]:
+    """stem -> [(object name, file)] of a mask folder."""
+    if not folder.is_dir():
+        raise DatasetError(f"{folder}: no such mask folder")
+    out: dict[str, list[tuple[str, Path]]] = {}
+    for p in sorted(folder.iterdir()):
+        if p.name.startswith("."):
+            continue
+        if p.is_dir():
+            files = [
+                q
+                for q in sorted(p.iterdir())
+                if q.is_file() and q.suffix.lower() in MASK_SUFFIXES and not q.name.startswith(".")
+            ]
+            entries = [(q.stem, q) for q in files]
+        elif p.is_file() and p.suffix.lower() in MASK_SUFFIXES:
+            entries = [(SINGLE_OBJECT, p)]
+        else:
+            continue
+        stem = p.name if p.is_dir() else p.stem
+        if stem in out:
+            raise DatasetError(f"{p}: a second mask entry for frame '{stem}'")
+        out[stem] = entries
+    return out
+
+
+def read_mask_folder(
+    folder: Path, width: int, height: int, mask_id: tuple[int, ...] | None
+) -> dict[str, tuple[Masks, Sources]]:
+    """Masks of a ``--masks`` folder (see the module docstring), by frame stem."""
+    if mask_id is not None:
+        check_mask_ids(mask_id)
+    out: dict[str, tuple[Masks, Sources]] = {}
+    for stem, entries in _mask_entries(folder).items():
+        masks: Masks = {}
+        sources: Sources = {}
+        for name, p in entries:
+            for key, m in read_mask_file(p, width, height, mask_id, name).items():
+                masks[key] = m
+                sources[f"mask:{key}"] = p
+        out[stem] = (masks, sources)
+    if mask_id is not None:
+        check_ids_seen(folder, mask_id, {n for masks, _ in out.values() for n in masks})
+    return out
+
+
+def _source_stems(options: ReadOptions) -> list[tuple[Path, set[str]]]:
+    out = []
+    if options.masks is not None:
+        out.append((Path(options.masks), set(_mask_entries(Path(options.masks)))))
+    if options.boxes is not None:
+        out.append((Path(options.boxes), set(read_boxes(options.boxes))))
+    return out
+
+
+def select_frames(stems: list[str], options: ReadOptions) -> list[str]:
+    """The frames a reader reads: all ``stems``, or those the mask sources cover when given
+    (a reader of long recordings then decodes only those).
+
+    Raises:
+        DatasetError: a mask source names a stem that is not among ``stems``.
+    """
+    sources = _source_stems(options)
+    for where, covered in sources:
+        _unknown_stems(where, covered, stems)
+    if not sources:
+        return list(stems)
+    wanted = set().union(*(s for _, s in sources))
+    return [s for s in stems if s in wanted]
+
+
+def masks_from_boxes(
+    frame: Frame, boxes: list[Box], width: int, height: int
+) -> tuple[Masks, Sources, list[str]]:
+    """GrabCut masks of a frame's boxes, the files they came from and why some gave none.
+
+    Raises:
+        DatasetError: the frame has no image, its image is not ``width`` x ``height``, or a
+            box lies outside the image.
+    """
+    if not boxes:
+        return {}, {}, []
+    if frame.image is None:
+        raise DatasetError(
+            f"{boxes[0].source}: frame '{frame.stem}' has no image; boxes become masks by GrabCut "
+            "on the image"
+        )
+    if frame.image.shape[:2] != (height, width):
+        raise DatasetError(
+            f"{frame.sources.get('image', boxes[0].source)}: image is {frame.image.shape[1]}x"
+            f"{frame.image.shape[0]} but the camera is {width}x{height}"
+        )
+    masks: Masks = {}
+    sources: Sources = {}
+    skipped: list[str] = []
+    for box in boxes:
+        mask, why = box_mask(frame.image, box)
+        if mask is None:
+            skipped.append(f"{frame.stem}/{box.name}: {why}")
+            continue
+        masks[box.name] = mask
+        sources[f"box:{box.name}"] = box.source
+    return masks, sources, skipped
+
+
+def _merge(stem: str, into: tuple[Masks, Sources], more: tuple[Masks, Sources]) -> None:
+    clash = sorted(set(into[0]) & set(more[0]))
+    if clash:
+        where = more[1].get(f"box:{clash[0]}") or more[1].get(f"mask:{clash[0]}")
+        raise DatasetError(
+            f"{where}: frame '{stem}': object '{clash[0]}' has both a mask and a box"
+        )
+    into[0].update(more[0])
+    into[1].update(more[1])
+
+
+def _unknown_stems(where: Path, stems: set[str], known: list[str]) -> None:
+    unknown = sorted(stems - set(known))
+    if unknown:
+        shown = ", ".join(unknown[:5]) + (", ..." if len(unknown) > 5 else "")
+        frames = f"{known[0]} .. {known[-1]}" if known else "none"
+        raise DatasetError(f"{where}: no frame named {shown} in the dataset (its frames: {frames})")
+
+
+def apply_mask_sources(dataset: Dataset, options: ReadOptions) -> Dataset:
+    """The dataset with the masks of ``options.masks`` and ``options.boxes`` (unchanged when
+    neither is given; a warning is logged if it then has no mask at all). See the module
+    docstring for the rules.
+
+    Raises:
+        DatasetError: a bad mask or box file (named), an unknown stem, or no frame with a mask.
+    """
+    if options.masks is None and options.boxes is None:
+        if dataset.frames and not any(f.masks for f in dataset.frames):
+            log.warning(
+                "%s: no frame has an object mask; give --masks (mask PNGs) or --boxes (2D boxes)",
+                dataset.root,
+            )
+        return dataset
+    cam = dataset.camera
+    stems = [f.stem for f in dataset.frames]
+    per_stem: dict[str, tuple[Masks, Sources]] = {s: ({}, {}) for s in stems}
+    if options.masks is not None:
+        folder = read_mask_folder(Path(options.masks), cam.width, cam.height, options.mask_id)
+        _unknown_stems(Path(options.masks), set(folder), stems)
+        for stem, entry in folder.items():
+            _merge(stem, per_stem[stem], entry)
+    skipped: list[str] = []
+    if options.boxes is not None:
+        boxes = read_boxes(options.boxes)
+        _unknown_stems(Path(options.boxes), set(boxes), stems)
+        for f in dataset.frames:
+            masks, sources, why = masks_from_boxes(f, boxes.get(f.stem, []), cam.width, cam.height)
+            _merge(f.stem, per_stem[f.stem], (masks, sources))
+            skipped += why
+    if skipped:
+        log.warning(
+            "%s: %d box(es) gave no mask: %s", options.boxes, len(skipped), "; ".join(skipped)
+        )
+    return _with_masks(dataset, per_stem, options)
+
+
+def _with_masks(
+    dataset: Dataset, per_stem: dict[str, tuple[Masks, Sources]], options: ReadOptions
+) -> Dataset:
+    frames, dropped = [], []
+    for f in dataset.frames:
+        masks, sources = per_stem[f.stem]
+        if not masks:
+            dropped.append(f.stem)
+            continue
+        kept_sources = {k: v for k, v in f.sources.items() if not k.startswith(("mask:", "box:"))}
+        frames.append(
+            dataclasses.replace(
+                f,
+                masks=masks,
+                object_clouds={k: v for k, v in f.object_clouds.items() if k in masks},
+                sources=kept_sources | sources,
+            )
+        )
+    given = " and ".join(str(p) for p in (options.masks, options.boxes) if p is not None)
+    if not frames:
+        raise DatasetError(f"{given}: no frame of the dataset gets a mask")
+    if dropped:
+        shown = ", ".join(dropped[:5]) + (", ..." if len(dropped) > 5 else "")
+        log.warning(
+            "%s: %d of %d frames have no mask and are dropped (%s)",
+            given,
+            len(dropped),
+            len(dataset.frames),
+            shown,
+        )
+    return dataclasses.replace(dataset, frames=frames)

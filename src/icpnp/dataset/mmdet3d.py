@@ -1,0 +1,273 @@
+"""mmdetection3d info files (``--format mmdet3d``): samples described by a ``.pkl``.
+
+mmdetection3d (v1.1+ "info" format) describes each sample by a dict::
+
+    {"data_list": [{"images": {CAM: {"img_path", "cam2img", "lidar2cam", ...}, ...},
+                    "lidar_points": {"lidar_path", "num_pts_feats", ...}, "timestamp"?, ...}],
+     "metainfo": {...}}
+
+``cam2img`` is the camera's projection (3x3 K, or KITTI's 4x4 P2 whose last column holds the
+offset from rectified camera 0), ``lidar2cam`` the lidar -> camera transform (for KITTI with
+R0_rect folded in, to rectified camera 0). As for KITTI (:mod:`icpnp.dataset.kitti_calib`),
+``cam2img = K [I | K^-1 p4]`` gives the pinhole K and the reference extrinsic
+``T_cam_lidar = [I | K^-1 p4] · lidar2cam``. Scans are float32 records of ``num_pts_feats``
+values (x y z intensity, then ring for nuScenes' ``.pcd.bin``).
+
+The camera is ``ReadOptions.kitti_camera`` read as a camera key of the file (``CAM_BACK``,
+``CAM3``), ``image_0K`` meaning ``CAMK``; the default picks ``CAM_FRONT`` (nuScenes) or ``CAM2``
+(KITTI). Frame stems are the chosen camera's image file stems. Paths in the file are looked up
+beside the ``.pkl`` (as given, then by file name). All samples must share the calibration.
+
+The file is unpickled with a restricted unpickler that builds only plain containers and numpy
+scalars/arrays (no mmdetection3d import, no arbitrary code): only read files you trust anyway.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import re
+from decimal import Decimal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.camera import Camera
+from icpnp.dataset.camera_info import read_camera_info
+from icpnp.dataset.kitti import read_image
+from icpnp.dataset.kitti_calib import split_projection
+from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.types import Dataset, Frame, ReadOptions
+from icpnp.errors import DatasetError
+from icpnp.geometry import is_rigid, orthonormalize_T
+
+log = logging.getLogger(__name__)
+
+_ALLOWED_GLOBALS = {
+    ("numpy", "dtype"),
+    ("numpy", "ndarray"),
+    ("numpy.core.multiarray", "scalar"),
+    ("numpy._core.multiarray", "scalar"),
+    ("numpy.core.multiarray", "_reconstruct"),
+    ("numpy._core.multiarray", "_reconstruct"),
+    ("_codecs", "encode"),
+}
+"""The only globals an info file may reference (numpy scalars and arrays)."""
+
+DEFAULT_CAMERAS = ("CAM_FRONT", "CAM2")
+"""Cameras chosen, in this order, when ``kitti_camera`` is left at its default."""
+FIELD_NAMES = ("intensity", "ring")
+"""Names of the scan's values after x y z (further ones are ``value<k>``)."""
+
+
+class _InfoUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _ALLOWED_GLOBALS:
+            raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+        return super().find_class(module, name)
+
+
+def load_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Unpickle an mmdetection3d info file (restricted: containers and numpy values only).
+
+    Raises:
+        DatasetError: missing, corrupt, referencing other classes, or without ``data_list``.
+    """
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            info = _InfoUnpickler(fh).load()
+    except FileNotFoundError as err:
+        raise DatasetError(f"{p}: no such file") from err
+    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError) as err:
+        raise DatasetError(f"{p}: not a readable mmdetection3d info file ({err})") from err
+    if not isinstance(info, dict) or not isinstance(info.get("data_list"), list):
+        raise DatasetError(f"{p}: not an mmdetection3d info file (no 'data_list' list)")
+    if not info["data_list"]:
+        raise DatasetError(f"{p}: the info file's data_list is empty")
+    return info
+
+
+def _info_file(path: Path) -> Path | None:
+    if path.is_file():
+        return path if path.suffix == ".pkl" else None
+    if path.is_dir():
+        pkls = sorted(path.glob("*.pkl"))
+        return pkls[0] if len(pkls) == 1 else None
+    return None
+
+
+def looks_like_mmdet3d(path: Path) -> bool:
+    """True for a ``.pkl`` file, or a folder holding exactly one."""
+    return _info_file(path) is not None
+
+
+def read_float_records(path: Path, n_values: int) -> PointCloud:
+    """A scan of float32 records (x y z and ``n_values - 3`` more), as KITTI's and nuScenes'
+    ``.bin`` files; integral ``ring`` values become uint16."""
+    try:
+        blob = path.read_bytes()
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read the scan ({err.strerror or err})") from err
+    if n_values < 3 or len(blob) % (4 * n_values):
+        raise DatasetError(
+            f"{path}: size {len(blob)} bytes is not a whole number of {n_values} float32 values"
+        )
+    table = np.frombuffer(blob, "<f4").reshape(-1, n_values)
+    table = table[np.isfinite(table[:, :3]).all(axis=1)]
+    fields: dict[str, NDArray[Any]] = {}
+    for k in range(3, n_values):
+        name = FIELD_NAMES[k - 3] if k - 3 < len(FIELD_NAMES) else f"value{k}"
+        col = table[:, k].copy()
+        if name == "ring" and np.all(col == np.round(col)) and col.min(initial=0) >= 0:
+            fields[name] = col.astype(np.uint16)
+        else:
+            fields[name] = col
+    return PointCloud(table[:, :3].astype(np.float64), fields)
+
+
+def seconds_to_ns(seconds: object) -> int:
+    """Float seconds as integer nanoseconds, by the float's shortest decimal form (so that
+    1532402927.647951 s is ...647951000 ns, not the nearest float's ...647950848)."""
+    return round(Decimal(repr(float(seconds))) * 1_000_000_000)  # type: ignore[arg-type]
+
+
+def _file(pkl: Path, relative: object, what: str) -> Path:
+    if not isinstance(relative, str) or not relative:
+        raise DatasetError(f"{pkl}: sample has no {what} path")
+    for p in (pkl.parent / relative, pkl.parent / Path(relative).name):
+        if p.is_file():
+            return p
+    raise DatasetError(f"{pkl}: {what} {relative} is not beside the info file ({pkl.parent})")
+
+
+def _matrix(pkl: Path, value: object, what: str) -> NDArray[np.float64]:
+    try:
+        M = np.array(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{pkl}: {what} is not a matrix of numbers") from err
+    if M.shape not in ((3, 3), (3, 4), (4, 4)) or not np.all(np.isfinite(M)):
+        raise DatasetError(f"{pkl}: {what} must be a finite 3x3, 3x4 or 4x4 matrix")
+    return M
+
+
+def choose_camera(pkl: Path, images: dict[str, Any], wanted: str) -> str:
+    """The camera key of a sample's ``images`` that ``wanted`` (a kitti_camera value) means."""
+    usable = [k for k, v in images.items() if isinstance(v, dict) and "lidar2cam" in v]
+    if wanted == "image_02":  # the default: the front camera
+        wanted = next((c for c in DEFAULT_CAMERAS if c in usable), "CAM2")
+    elif re.fullmatch(r"image_0\d", wanted):
+        wanted = f"CAM{wanted[-1]}"
+    if wanted not in usable:
+        raise DatasetError(
+            f"{pkl}: no camera {wanted!r} with img_path and lidar2cam; choose one of "
+            f"{', '.join(usable) or 'none'} (--kitti-camera)"
+        )
+    return wanted
+
+
+def _sample_calibration(
+    pkl: Path, cam: dict[str, Any], width: int, height: int, name: str
+) -> tuple[Camera, NDArray[np.float64]]:
+    P = _matrix(pkl, cam.get("cam2img"), f"{name} cam2img")
+    lidar2cam = _matrix(pkl, cam.get("lidar2cam"), f"{name} lidar2cam")
+    if lidar2cam.shape != (4, 4) or not is_rigid(lidar2cam, tol=1e-4):
+        raise DatasetError(f"{pkl}: {name} lidar2cam is not a rigid 4x4 transform")
+    camera, T_cam_rect = split_projection(P, width, height, pkl, name)
+    return camera, orthonormalize_T(T_cam_rect @ lidar2cam)
+
+
+def _frame(pkl: Path, sample: dict[str, Any], cam_name: str) -> tuple[Frame, dict[str, Any]]:
+    cam = sample["images"][cam_name]
+    lidar = sample.get("lidar_points")
+    if not isinstance(lidar, dict):
+        raise DatasetError(f"{pkl}: sample has no lidar_points")
+    scan_path = _file(pkl, lidar.get("lidar_path"), "lidar_path")
+    try:
+        n_values = int(lidar.get("num_pts_feats", 4))
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{pkl}: num_pts_feats is not a number") from err
+    cloud = read_float_records(scan_path, n_values)
+    if len(cloud) == 0:
+        raise DatasetError(f"{scan_path}: the scan has no valid point")
+    image_path = _file(pkl, cam.get("img_path"), f"{cam_name} img_path")
+    stamp = sample.get("timestamp")
+    frame = Frame(
+        image_path.name.split(".")[0],
+        cloud,
+        timestamp_ns=None if stamp is None else seconds_to_ns(stamp),
+        sources={"lidar": scan_path, "image": image_path, "calib": pkl},
+    )
+    if stamp is not None and cam.get("timestamp") is not None:
+        offset_ms = 1e3 * (float(cam["timestamp"]) - float(stamp))
+        if abs(offset_ms) > 1.0:
+            log.warning(
+                "%s: the %s image is %.1f ms %s the lidar sweep (not compensated)",
+                image_path,
+                cam_name,
+                abs(offset_ms),
+                "before" if offset_ms < 0 else "after",
+            )
+    return frame, cam
+
+
+def read_mmdet3d(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
+    """Read the samples of an mmdetection3d info file (see the module docstring).
+
+    Args:
+        path: the ``.pkl``, or a folder holding exactly one.
+        options: ``kitti_camera`` picks the camera, ``camera`` replaces its intrinsics.
+    Returns:
+        One frame per sample (whole scan in the lidar frame, metres; the chosen camera's BGR
+        image), the camera (pinhole, no distortion: KITTI and nuScenes images are rectified)
+        and its reference extrinsic T_cam_lidar (4, 4).
+    Raises:
+        DatasetError: an unreadable info file, a missing scan or image, a bad matrix, an unknown
+            camera, or samples with different calibrations.
+    """
+    opts = options or ReadOptions()
+    pkl = _info_file(Path(path))
+    if pkl is None:
+        raise DatasetError(f"{path}: not an mmdetection3d info file (.pkl) nor a folder of one")
+    samples = load_info(pkl)["data_list"]
+    frames = []
+    for k, sample in enumerate(samples):
+        if not isinstance(sample, dict) or not isinstance(sample.get("images"), dict):
+            raise DatasetError(f"{pkl}: data_list[{k}] has no 'images' dict")
+        cam_name = choose_camera(pkl, sample["images"], opts.kitti_camera)
+        frames.append((*_frame(pkl, sample, cam_name), cam_name))
+    return _assemble(pkl, frames, opts)
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
+    return int(img.shape[1]), int(img.shape[0])
+
+
+def _assemble(
+    pkl: Path, frames: list[tuple[Frame, dict[str, Any], str]], opts: ReadOptions
+) -> Dataset:
+    first = frames[0][0]
+    width, height = _image_size(first.sources["image"])
+    camera, T_ref = _sample_calibration(pkl, frames[0][1], width, height, frames[0][2])
+    for frame, cam, name in frames[1:]:
+        cam_k, T_k = _sample_calibration(pkl, cam, width, height, name)
+        if not (np.array_equal(camera.K, cam_k.K) and np.array_equal(T_ref, T_k)):
+            raise DatasetError(
+                f"{pkl}: sample {frame.stem} has another calibration than {first.stem}; one "
+                "calibration needs one rig"
+            )
+    what = first.sources["image"].name
+    if opts.camera is not None:
+        camera, what = read_camera_info(opts.camera), str(opts.camera)
+    out = [f for f, _, _ in frames]
+    for frame in out:
+        frame.image = read_image(frame.sources["image"], camera.width, camera.height, what)
+    return Dataset(camera, out, pkl, T_ref)

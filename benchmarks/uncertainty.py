@@ -8,6 +8,10 @@ axes, translation in lidar axes), is divided by the reported sigma; the RMS of t
 should be 1. The reported sigmas include ``quality.covariance_inflation`` (1.5); ``--raw``
 shows the ratios without it (what the inflation was chosen from).
 
+The second table checks the bootstrap over observations (``quality.bootstrap_spread``, what
+``icpnp calibrate`` runs with 3 or more observations): the RMS of error / bootstrap sigma, and the
+median and largest bootstrap / reported sigma ratio (what its disagreement warning looks at).
+
 Usage::
 
     python benchmarks/uncertainty.py --seeds 20 [--raw]
@@ -25,6 +29,7 @@ from scipy.spatial.transform import Rotation
 from icpnp.calibrate import solve
 from icpnp.config import CalibrationConfig, QualityConfig
 from icpnp.geometry import invert_T
+from icpnp.quality import bootstrap_spread
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import truth_observations
 
@@ -38,7 +43,7 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def trial(args: tuple[str, int, float]) -> tuple[str, list[float]]:
+def trial(args: tuple[str, int, float]) -> tuple[str, list[float], list[float] | None]:
     case, seed, inflation = args
     scenario, kw = CASES[case]
     s = simulate(named_scenario(scenario, images=False, **kw), seed=seed)
@@ -48,7 +53,14 @@ def trial(args: tuple[str, int, float]) -> tuple[str, list[float]]:
     E = invert_T(s.T_cam_lidar_true) @ r.T_cam_lidar
     err = np.r_[Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]
     sd = np.sqrt(np.diag(np.array(r.uncertainty.covariance)))
-    return case, (err / sd).tolist()
+    boot = None
+    if len(obs) >= cfg.quality.bootstrap_min_observations:
+        b = bootstrap_spread(
+            obs, s.dataset.camera, r.T_cam_lidar, cfg.solver, r.uncertainty, 20, seed=seed
+        )
+        sd_b = np.r_[np.radians(b["sigma_rpy_deg"]), b["sigma_xyz_m"]]
+        boot = (err / np.maximum(sd_b, 1e-12)).tolist() + list(b["ratio"])
+    return case, (err / sd).tolist(), boot
 
 
 def main() -> None:
@@ -67,10 +79,24 @@ def main() -> None:
     print("| case | roll | pitch | yaw | x | y | z | all |")
     print("|---|---|---|---|---|---|---|---|")
     for c in CASES:
-        Z = np.array([z for cc, z in rows if cc == c])
+        Z = np.array([z for cc, z, _ in rows if cc == c])
         per = np.sqrt((Z**2).mean(axis=0))
         print(
             f"| {c} | " + " | ".join(f"{v:.2f}" for v in per) + f" | {np.sqrt((Z**2).mean()):.2f} |"
+        )
+    print()
+    print("bootstrap over observations (20 resamples): RMS of error / bootstrap sigma, and")
+    print("bootstrap sigma / reported sigma (median, max over axes and seeds)")
+    print("| case | error / bootstrap sigma RMS | ratio median | ratio max |")
+    print("|---|---|---|---|")
+    for c in CASES:
+        B = np.array([b for cc, _, b in rows if cc == c and b is not None])
+        if len(B) == 0:
+            print(f"| {c} | (fewer than 3 observations: not run) | | |")
+            continue
+        z, ratio = B[:, :6], B[:, 6:]
+        print(
+            f"| {c} | {np.sqrt((z**2).mean()):.2f} | {np.median(ratio):.2f} | {ratio.max():.2f} |"
         )
 
 

@@ -44,7 +44,7 @@ def test_calibrate_writes_extrinsic_report_and_config(simulated, tmp_path):
     e = pose_error(T, s.T_cam_lidar_true)
     assert e.rotation_deg < 0.6 and e.translation_m < 0.03
     doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
-    assert doc["icpnp"]["quality"] == "pass"
+    assert doc["icpnp"]["verdict"] in ("PASS", "WARN")
     assert np.allclose(np.array(doc["T_lidar_cam"]) @ np.array(doc["T_cam_lidar"]), np.eye(4))
     report = json.loads((out / "report.json").read_text())
     assert report["converged"] is True
@@ -65,7 +65,7 @@ def test_calibrate_json_output_and_quiet(simulated, tmp_path):
     r = _run("calibrate", root / "data", "--out", tmp_path / "a", "--json", "--quiet")
     assert r.exit_code == 0, r.output
     doc = json.loads(r.output.strip().splitlines()[-1])
-    assert doc["quality"] == "pass" and len(doc["T_cam_lidar"]) == 4
+    assert doc["verdict"] in ("PASS", "WARN") and len(doc["T_cam_lidar"]) == 4
 
 
 def test_failed_quality_check_exits_1_and_still_writes(simulated, tmp_path):
@@ -75,7 +75,8 @@ def test_failed_quality_check_exits_1_and_still_writes(simulated, tmp_path):
     r = _run("calibrate", root / "data", "--mounting", "back", "--out", out)
     assert r.exit_code == 1, r.output
     doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
-    assert doc["icpnp"]["quality"] == "fail" and doc["icpnp"]["quality_reasons"]
+    assert doc["icpnp"]["verdict"] == "FAIL" and doc["icpnp"]["verdict_reasons"]
+    assert json.loads((out / "report.json").read_text())["verdict"] == "FAIL"
 
 
 @pytest.mark.parametrize(
@@ -130,3 +131,18 @@ def test_demo_runs_the_papers_scenario_end_to_end(tmp_path):
     T = read_extrinsic(tmp_path / "demo" / "result" / "extrinsic.yaml")
     truth = read_extrinsic(tmp_path / "demo" / "sim" / "truth.yaml")
     assert pose_error(T, truth).rotation_deg < 5.0
+
+
+def test_progress_reports_each_stage_and_quiet_prints_nothing(simulated, tmp_path):
+    from icpnp.pipeline import run_calibration
+
+    root, _ = simulated
+    stages: list[str] = []
+    run_calibration(root / "data", tmp_path / "p", init=root / "init.yaml", progress=stages.append)
+    text = " | ".join(stages)
+    for expected in ("reading", "finding the objects", "solving", "refining", "bootstrap"):
+        assert expected in text, text
+    r = _run(
+        "calibrate", root / "data", "--init", root / "init.yaml", "--out", tmp_path / "q", "--quiet"
+    )
+    assert r.exit_code == 0 and r.output.strip() == "", r.output

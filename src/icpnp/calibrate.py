@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
+from icpnp.checks import FAIL, WARN, Check, data_checks, result_checks
 from icpnp.config import CalibrationConfig, SolverConfig
 from icpnp.dataset.types import Dataset
 from icpnp.errors import CalibrationError, ConfigError
@@ -34,7 +35,7 @@ from icpnp.matching import MaskField
 from icpnp.objective import LMResult, SilhouetteObjective, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
 from icpnp.paper import closest_cost, solve_closest
-from icpnp.quality import geometry_warnings, observation_report, uncertainty
+from icpnp.quality import bootstrap_spread, observation_report, uncertainty
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
 
@@ -57,6 +58,7 @@ def calibrate(
     start: str | None = None,
     mounting: str | None = None,
     config: CalibrationConfig | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> CalibrationResult:
     """Calibrate T_cam_lidar from a dataset (object masks + lidar scans or object clouds).
 
@@ -70,29 +72,71 @@ def calibrate(
         mounting: mounting code (e.g. ``+x-z``, ``left``) used when T_init is None, or ``all``
             to try the 24 axis-aligned mountings.
         config: thresholds and iteration limits.
+        progress: called with a short description as each stage starts (a progress display).
     Raises:
         CalibrationError: the data cannot give a calibration (named frame and reason).
     """
     cfg = config or CalibrationConfig()
+    say = progress or (lambda stage: None)
     t0 = time.perf_counter()
+    if any(set(f.masks) - set(f.object_clouds) for f in dataset.frames):
+        say(f"finding the objects in {len(dataset.frames)} scans")
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
     fields: dict[tuple[str, str], MaskField] = {}
     observations = dataset_observations(dataset, cfg, extraction, fields)
     t_obs = time.perf_counter() - t0
+    say(f"solving ({method}, {len(observations)} observations)")
     result = solve(
         observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
     )
     timings = {"observations": t_obs, **result.timings_s}
     if extraction is not None and cfg.extraction.refine:
         t0 = time.perf_counter()
+        say("refining the object points with the calibration")
         result = _refine(dataset, extraction, result, method, cfg, fields)
         timings["refine"] = time.perf_counter() - t0
+    if cfg.quality.bootstrap_samples > 0 and len(observations) >= max(
+        cfg.quality.bootstrap_min_observations, 2
+    ):
+        t0 = time.perf_counter()
+        say(f"checking the uncertainty ({cfg.quality.bootstrap_samples} bootstrap resamples)")
+        final = dataset_observations(dataset, cfg, extraction, fields)
+        _check_with_bootstrap(result, final, dataset.camera, cfg)
+        timings["bootstrap"] = time.perf_counter() - t0
     result.timings_s = timings
     if extraction is not None:
         result.extraction = extraction.summary()
         result.object_indices = dict(extraction.indices)
         result.warnings = list(extraction.warnings) + result.warnings
     return result
+
+
+def _check_with_bootstrap(
+    result: CalibrationResult, obs: list[Observation], camera: Camera, cfg: CalibrationConfig
+) -> None:
+    """Bootstrap the final problem over observations; warn when it disagrees with the sigmas."""
+    boot = bootstrap_spread(
+        obs,
+        camera,
+        result.T_cam_lidar,
+        cfg.solver,
+        result.uncertainty,
+        cfg.quality.bootstrap_samples,
+    )
+    result.uncertainty.bootstrap = boot
+    worst = int(np.argmax(boot["ratio"]))
+    if (
+        boot["ratio"][worst] > cfg.quality.bootstrap_disagreement
+        and len(obs) >= cfg.quality.bootstrap_warn_min_observations
+    ):
+        axis = ("roll", "pitch", "yaw", "x", "y", "z")[worst]
+        msg = (
+            f"the observations disagree more than their noise explains: resampling them moves "
+            f"{axis} {boot['ratio'][worst]:.1f}x its sigma. Some frame's mask or points are off "
+            "(see the per-observation residuals); the sigmas may be optimistic"
+        )
+        result.checks.append(Check("bootstrap-disagrees", WARN, msg).as_dict())
+        result.warnings.append(msg)
 
 
 def _edge_ratio(result: CalibrationResult) -> float:
@@ -353,32 +397,10 @@ def _assess(
         cfg.solver.fine_loss,
         cfg.quality.covariance_inflation,
     )
-    warnings = geometry_warnings(unc, cfg.quality)
-    if len(obs) < 2:
-        warnings.insert(0, "only one observation: add a frame with the object elsewhere in view")
-    reasons = []
-    if not converged:
-        reasons.append("the solve did not converge")
-    mean_iou = float(np.mean([r.iou for r in reports]))
-    if mean_iou < cfg.quality.min_iou:
-        reasons.append(f"footprint-vs-mask IoU {mean_iou:.2f} < {cfg.quality.min_iou:.2f}")
-    ratio = np.nanmedian([r.edge_rms_ratio for r in reports])
-    if not np.isfinite(ratio) or ratio > cfg.quality.max_edge_rms_ratio:
-        reasons.append(
-            f"silhouette edges miss the mask outlines by {ratio:.1f}x their expected "
-            f"error (limit {cfg.quality.max_edge_rms_ratio:.1f}x)"
-        )
-    if check_deviation:
-        dev = rotation_angle_deg(T[:3, :3], T0[:3, :3])
-        if dev > cfg.quality.max_init_deviation_deg:
-            reasons.append(
-                f"the result is turned {dev:.0f} deg from the initial guess/mounting (limit "
-                f"{cfg.quality.max_init_deviation_deg:.0f}): wrong mounting, or the lidar points "
-                "are not the masked object; try --mounting all if the mounting is unknown"
-            )
-    lost = [r for r in reports if r.in_image_fraction < 0.5]
-    for r in lost:
-        reasons.append(f"{r.frame}/{r.object}: most object points project outside the image")
+    checks = result_checks(reports, unc, T, T0, converged, cfg.quality, check_deviation)
+    checks += data_checks(obs, reports, camera, cfg.quality)
+    reasons = [c.message for c in checks if c.level == FAIL]
+    warnings = [c.message for c in checks if c.level == WARN]
     return CalibrationResult(
         T_cam_lidar=T,
         method=method,
@@ -392,6 +414,7 @@ def _assess(
         warnings=warnings,
         quality_ok=not reasons,
         quality_reasons=reasons,
+        checks=[c.as_dict() for c in checks],
     )
 
 

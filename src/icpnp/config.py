@@ -60,7 +60,48 @@ class SolverConfig:
     """PnP solver of the paper's methods: iterative (LM seeded with the previous pose), sqpnp,
     or ransac (iterative inside RANSAC, for outliers)."""
     ransac_reprojection_px: float = 8.0
-    """RANSAC inlier threshold, pixels (pnp = ransac)."""
+    """RANSAC inlier threshold, pixels (pnp = ransac, and the keypoint method's PnP)."""
+    keypoint_detector: str = "sift"
+    """Keypoint method (Sec. 3.2): feature detector, sift, asift (SIFT on simulated affine
+    tilts, slower) or orb. AKAZE is not in OpenCV 5's main modules."""
+    keypoint_ratio: float = 0.8
+    """Lowe's ratio test: keep a match when its descriptor distance is below this fraction of
+    the second best's."""
+    keypoint_cross_check: bool = True
+    """Keep only mutual best matches (footprint -> mask and mask -> footprint)."""
+    keypoint_blur_px: float = 1.5
+    """Gaussian blur (sigma, pixels) of the footprint and the mask before detection: binary
+    images have staircase outlines that would otherwise be detected as corners."""
+    keypoint_upright: bool = True
+    """Describe keypoints at orientation 0 (no rotation invariance): the corners of a silhouette
+    look alike up to their orientation, so rotation-invariant descriptors pair the wrong ones."""
+    keypoint_shading: str = "none"
+    """Footprint rendering: none (binary, like a mask) or depth (near cells bright)."""
+    keypoint_affine_premap: bool = False
+    """Map the footprint onto the mask with the paper's eq. (5) before detecting keypoints."""
+    keypoint_lift: str = "ray"
+    """3D point of a footprint keypoint: ray (its viewing ray at the depth of the nearest
+    projected lidar point) or nearest (that lidar point)."""
+    keypoint_pairs: str = "matches"
+    """What the PnP step solves on: matches (the lifted keypoint matches themselves) or affine
+    (every object point, its projection moved by the 2D affine map the matches fit)."""
+    keypoint_pnp: str = "iterative"
+    """PnP solver of the keypoint method (see ``pnp``)."""
+    keypoint_ransac_px: float = 4.0
+    """Inlier threshold of the 2D affine RANSAC on each observation's matches, pixels."""
+    keypoint_min_inliers: int = 4
+    """An observation's matches are used when at least this many fit its affine map."""
+    keypoint_min_matches: int = 8
+    """Fewest PnP pairs over all observations (and PnP RANSAC inliers) for a step."""
+    keypoint_max_iterations: int = 30
+    """Iteration limit of the keypoint method (each renders and matches every observation)."""
+    keypoint_pool_px: float = 5.0
+    """Once a step moves the object's image by less than this (median over its points,
+    pixels), the PnP steps pool the pairs of every iteration since (a larger step empties the
+    pool): single keypoint sets jitter the estimate by a few pixels."""
+    keypoint_tol_px: float = 0.3
+    """The keypoint method has converged when a step moves the object's image by less than
+    this (median over its points), pixels."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +127,43 @@ class QualityConfig:
     simulated noise the errors came out 1.3-1.9x the model's sigmas (benchmarks/uncertainty.py)."""
     min_points: int = 6
     """Fewest object points an observation needs to be used."""
+    fail_sigma_rotation_deg: float = 3.0
+    """FAIL (not just warn) when a rotation axis's standard deviation exceeds this, degrees:
+    the data do not determine the rotation well enough to use."""
+    fail_sigma_translation_m: float = 0.25
+    """FAIL when a translation axis's standard deviation exceeds this, metres."""
+    min_mask_height_px: float = 24.0
+    """Data check: a mask smaller than this (its bounding box's shorter side) is 'small in the
+    image': one pixel of outline error then turns the estimate by a lot."""
+    min_object_rings: int = 4
+    """Data check: an object crossed by fewer lidar rings is 'too far' for the lidar (its top
+    and bottom outline are not sampled)."""
+    min_depth_ratio: float = 1.15
+    """Data check: 'all at one depth' when the farthest observation is less than this many times
+    as far as the nearest (depth and focal-length-like errors couple)."""
+    min_image_spread: float = 0.15
+    """Data check: 'all in one image region' when the mask centres span less than this fraction
+    of the image diagonal."""
+    min_motion_m: float = 0.20
+    """Data check: an object that moved less than this (its lidar centroid) between two frames
+    gives the second frame almost nothing new."""
+    min_observation_iou: float = 0.45
+    """Data check: a single observation whose footprint-vs-mask IoU is below this has a mask that
+    disagrees with the lidar object's shape (named in the warning)."""
+    outlier_residual_factor: float = 2.5
+    """Data check: an observation whose edge residual (in units of its expected error) exceeds
+    this many times the median of all observations is an outlier (named in the warning)."""
+    bootstrap_samples: int = 20
+    """Bootstrap over observations (resampled with replacement, re-solved from the estimate) that
+    checks the reported uncertainty; 0 disables. Needs at least ``bootstrap_min_observations``."""
+    bootstrap_min_observations: int = 3
+    """Fewest observations for the bootstrap (with two, resamples are single views)."""
+    bootstrap_disagreement: float = 3.0
+    """Warn when the bootstrap spread exceeds the reported sigma by this factor on some axis
+    (on good simulated data it reached 2.7x with 8 observations, 3.3x with 4)."""
+    bootstrap_warn_min_observations: int = 5
+    """The disagreement warning needs this many observations (fewer: the bootstrap's own
+    spread is too uncertain to judge the sigmas by)."""
 
 
 @dataclass(frozen=True)

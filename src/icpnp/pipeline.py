@@ -5,17 +5,24 @@ The results folder (``OUTDIR``) holds:
 - ``extrinsic.yaml``: the extrinsic (schema of :mod:`icpnp.dataset.extrinsic`) and a status block;
 - ``report.json``: per-iteration cost, per-observation residuals, footprint-vs-mask IoU,
   uncertainty, warnings, quality verdict, runtime per stage;
-- ``config.yaml``: the resolved configuration of the run.
+- ``config.yaml``: the resolved configuration of the run;
+- ``report.html`` and ``pictures/``: the verdict, numbers and overlays (:mod:`icpnp.report`);
+- ``recording.rrd`` with ``rerun=True`` (the ``[viz]`` extra).
 
 Input errors are raised before anything is written, so a bad invocation never replaces a good
-result.
+result. The report is written after the calibration files; a report that fails is logged as an
+error and does not fail the run: the calibration, its verdict and the exit code stay what they
+are (nothing of a picture can make an extrinsic worse), and ``extrinsic.yaml``/``report.json``
+are already in place.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +35,11 @@ from icpnp.config import CalibrationConfig
 from icpnp.dataset import ReadOptions, load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
 from icpnp.dataset.files import atomic_write_text, read_yaml
+from icpnp.dataset.types import Dataset
 from icpnp.errors import ConfigError
 from icpnp.result import CalibrationResult
+
+log = logging.getLogger(__name__)
 
 
 def load_config(path: str | os.PathLike[str] | None) -> CalibrationConfig:
@@ -81,14 +91,31 @@ def run_calibration(
     config_path: str | os.PathLike[str] | None = None,
     dataset_format: str | None = None,
     read_options: ReadOptions | None = None,
+    report: bool = True,
+    rerun: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> CalibrationResult:
-    """Read, calibrate and write (the ``icpnp calibrate`` command)."""
+    """Read, calibrate and write (the ``icpnp calibrate`` command).
+
+    ``progress`` is called with a short text as each stage starts (see :func:`calibrate`).
+
+    ``report``: also write ``report.html`` and ``pictures/``; ``rerun``: also write
+    ``recording.rrd`` (needs ``pip install "icpnp[viz]"``, checked before anything is read).
+    """
+    if rerun:
+        from icpnp.report import require_rerun
+
+        require_rerun()
     t0 = time.perf_counter()
     config = load_config(config_path)
     T_init = read_extrinsic(init) if init is not None else None
+    say = progress or (lambda stage: None)
+    say(f"reading {data}")
     dataset = load_dataset(data, dataset_format, read_options)
     t_read = time.perf_counter() - t0
-    result = calibrate(dataset, T_init, method, start=start, mounting=mounting, config=config)
+    result = calibrate(
+        dataset, T_init, method, start=start, mounting=mounting, config=config, progress=progress
+    )
     result.timings_s = {"read": t_read, **result.timings_s}
     inputs = {
         "data": str(data),
@@ -99,4 +126,52 @@ def run_calibration(
         "frames": [f.stem for f in dataset.frames],
     }
     write_results(out_dir, result, config, inputs)
+    if report or rerun:
+        say("drawing the report")
+    write_report_files(out_dir, dataset, result, config, inputs, report=report, rerun=rerun)
     return result
+
+
+def write_report_files(
+    out_dir: str | os.PathLike[str],
+    dataset: Dataset,
+    result: CalibrationResult,
+    config: CalibrationConfig,
+    inputs: dict[str, Any],
+    *,
+    report: bool = True,
+    rerun: bool = False,
+) -> dict[str, Path]:
+    """Write the report and/or the rerun recording; a failure is logged, never raised (the
+    calibration files are written already). A report or recording of an earlier run is removed
+    when no new one is written, so that it never sits next to another extrinsic.
+
+    Returns:
+        name -> written path (see :func:`icpnp.report.write_report`; ``rerun`` for the recording).
+    """
+    from icpnp.report import RERUN_FILE, remove_report, write_report, write_rerun
+
+    written: dict[str, Path] = {}
+    out = Path(out_dir)
+    if report:
+        try:
+            written.update(write_report(out, dataset, result, inputs=inputs, config=config))
+        except Exception as err:  # any failure: the written calibration must stand
+            log.error(
+                "report.html was not written (%s: %s); the calibration in %s stands",
+                type(err).__name__,
+                err,
+                out / "extrinsic.yaml",
+            )
+            log.debug("report failure", exc_info=True)
+    if "report" not in written:
+        remove_report(out)
+    if rerun:
+        try:
+            written["rerun"] = write_rerun(out / RERUN_FILE, dataset, result)
+        except Exception as err:  # same: the recording is an extra
+            log.error("%s was not written (%s: %s)", RERUN_FILE, type(err).__name__, err)
+            log.debug("rerun failure", exc_info=True)
+    if "rerun" not in written:
+        (out / RERUN_FILE).unlink(missing_ok=True)
+    return written

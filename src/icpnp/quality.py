@@ -11,11 +11,12 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from icpnp.camera import Camera
-from icpnp.config import QualityConfig
-from icpnp.geometry import transform_points
-from icpnp.objective import MISS, SilhouetteObjective, robust_weights
+from icpnp.config import QualityConfig, SolverConfig
+from icpnp.geometry import invert_T, transform_points
+from icpnp.objective import MISS, SilhouetteObjective, levenberg_marquardt, robust_weights
 from icpnp.observations import Observation
 
 FloatArray = NDArray[np.float64]
@@ -147,6 +148,8 @@ class Uncertainty:
     inflated by it when it exceeds 1."""
     covariance: list[list[float]]
     """(6, 6): rotation (rad, lidar axes) then translation (m, lidar axes)."""
+    bootstrap: dict[str, Any] | None = None
+    """The check of these sigmas by :func:`bootstrap_spread`, when it ran."""
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -196,6 +199,67 @@ def uncertainty(
         residual_scale=float(np.sqrt(scale2)),
         covariance=cov.tolist(),
     )
+
+
+def _error_lidar_axes(T: FloatArray, T_ref: FloatArray) -> FloatArray:
+    """(6,) small difference T vs T_ref in the covariance's axes: rotation (rad) about the lidar
+    axes, then translation (m) in lidar axes (the first-order map used by :func:`uncertainty`)."""
+    D = T @ invert_T(T_ref)  # left perturbation, camera axes
+    w = Rotation.from_matrix(D[:3, :3]).as_rotvec()
+    v = D[:3, 3]
+    R, t = T_ref[:3, :3], T_ref[:3, 3]
+    return np.r_[R.T @ w, R.T @ (v - np.cross(w, t))]
+
+
+def bootstrap_spread(
+    observations: list[Observation],
+    camera: Camera,
+    T: FloatArray,
+    cfg: SolverConfig,
+    reported: Uncertainty,
+    samples: int,
+    seed: int = 0,
+    max_iterations: int = 8,
+) -> dict[str, Any]:
+    """Check the reported sigmas: resample the observations (frames/objects) with replacement,
+    re-solve the final problem from T on each resample, and measure the spread of the results.
+
+    Returns a dict: ``samples``, ``observations``, ``sigma_rpy_deg`` and ``sigma_xyz_m`` (the
+    bootstrap standard deviations in the axes of :class:`Uncertainty`) and ``ratio`` (bootstrap
+    sigma / reported sigma per axis, roll pitch yaw x y z).
+    """
+    rng = np.random.default_rng(seed)
+    n = len(observations)
+    errors = []
+    for _ in range(samples):
+        idx = rng.integers(0, n, n)
+        while n > 1 and len(set(idx.tolist())) < 2:
+            idx = rng.integers(0, n, n)
+        objective = SilhouetteObjective([observations[i] for i in idx], camera, cfg)
+        objective.set_edge_sigmas(T)
+        r = levenberg_marquardt(
+            objective,
+            T,
+            max_iterations,
+            cfg.huber_k,
+            np.radians(cfg.tol_rotation_deg),
+            cfg.tol_translation_m,
+            cfg.fine_loss,
+        )
+        errors.append(_error_lidar_axes(r.T_cam_lidar, T))
+    # half the central 68% range: the std of a normal, robust to the heavy tail of resamples
+    # that happen to keep only a few distinct observations (measured: plain std overstates the
+    # spread of repeated-noise errors 1.6-4.5x, this 0.9-1.7x; benchmarks/uncertainty.py)
+    e = np.array(errors)
+    sd = (np.percentile(e, 84, axis=0) - np.percentile(e, 16, axis=0)) / 2.0
+    rep = np.r_[np.radians(reported.sigma_rpy_deg), reported.sigma_xyz_m]
+    return {
+        "samples": samples,
+        "observations": n,
+        "sigma_rpy_deg": [float(np.degrees(v)) for v in sd[:3]],
+        "sigma_xyz_m": [float(v) for v in sd[3:]],
+        "ratio": [float(b / max(r, 1e-15)) for b, r in zip(sd, rep, strict=True)],
+    }
 
 
 def geometry_warnings(u: Uncertainty, cfg: QualityConfig) -> list[str]:

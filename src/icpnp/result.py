@@ -47,6 +47,8 @@ class CalibrationResult:
     quality_ok: bool = True
     quality_reasons: list[str] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
+    checks: list[dict[str, Any]] = field(default_factory=list)
+    """Every check that fired (:class:`icpnp.checks.Check` as dicts: code, level, message)."""
     extraction: dict[str, Any] = field(default_factory=dict)
     """Summary of the object extraction (when the points came from whole scans)."""
     object_indices: dict[tuple[str, str], NDArray[np.int64]] = field(default_factory=dict)
@@ -74,8 +76,8 @@ class CalibrationResult:
         return {
             "method": self.method,
             "converged": self.converged,
-            "quality": "pass" if self.quality_ok else "fail",
-            "quality_reasons": list(self.quality_reasons),
+            "verdict": self.verdict,
+            "verdict_reasons": self.verdict_reasons,
             "mean_iou": round(self.mean_iou, 4),
             "sigma_rpy_deg": [round(v, 4) for v in u.sigma_rpy_deg],
             "sigma_xyz_m": [round(v, 5) for v in u.sigma_xyz_m],
@@ -98,7 +100,9 @@ class CalibrationResult:
             "T_init": self.T_init.tolist(),
             "start": self.start,
             "warnings": self.warnings,
+            "verdict": self.verdict,
             "quality": {"ok": self.quality_ok, "reasons": self.quality_reasons},
+            "checks": self.checks,
             "timings_s": self.timings_s,
             "extraction": self.extraction,
         }

@@ -19,9 +19,11 @@ from icpnp.cli._common import (
     MaskIdOpt,
     MasksOpt,
     MaskTopicOpt,
+    MaxFramesOpt,
     MaxOffsetOpt,
     app,
     fail,
+    progress_display,
     read_options,
 )
 from icpnp.errors import IcpnpError
@@ -81,9 +83,17 @@ def calibrate(
     mask_topic: MaskTopicOpt = None,
     max_offset_ms: MaxOffsetOpt = 5.0,
     kitti_camera: KittiCameraOpt = "image_02",
+    max_frames: MaxFramesOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
     json_: Annotated[
         bool, typer.Option("--json", help="Print the result summary as JSON.")
+    ] = False,
+    no_report: Annotated[
+        bool, typer.Option("--no-report", help="Do not write OUTDIR/report.html and pictures/.")
+    ] = False,
+    rerun: Annotated[
+        bool,
+        typer.Option("--rerun", help='Also write OUTDIR/recording.rrd (pip install "icpnp[viz]").'),
     ] = False,
 ) -> None:
     """Calibrate T_cam_lidar (p_cam = T_cam_lidar p_lidar) from object masks and lidar scans.
@@ -98,28 +108,33 @@ def calibrate(
         level=logging.ERROR if quiet else logging.WARNING, format="icpnp: %(message)s"
     )
     try:
-        result = run_calibration(
-            data,
-            out,
-            init=init,
-            method=method,
-            mounting=mounting,
-            start=start,
-            config_path=config,
-            dataset_format=format_,
-            read_options=read_options(
-                camera,
-                masks,
-                boxes,
-                mask_id,
-                lidar_topic,
-                image_topic,
-                camera_info_topic,
-                mask_topic,
-                max_offset_ms,
-                kitti_camera,
-            ),
-        )
+        with progress_display(not (quiet or json_)) as progress:
+            result = run_calibration(
+                data,
+                out,
+                init=init,
+                method=method,
+                mounting=mounting,
+                start=start,
+                config_path=config,
+                dataset_format=format_,
+                read_options=read_options(
+                    camera,
+                    masks,
+                    boxes,
+                    mask_id,
+                    lidar_topic,
+                    image_topic,
+                    camera_info_topic,
+                    mask_topic,
+                    max_offset_ms,
+                    kitti_camera,
+                    max_frames,
+                ),
+                report=not no_report,
+                rerun=rerun,
+                progress=progress,
+            )
     except IcpnpError as err:
         fail(str(err))
     if json_:
@@ -130,18 +145,32 @@ def calibrate(
         )
     elif not quiet:
         print_result(result, out)
-    raise typer.Exit(0 if result.quality_ok else 1)
+    raise typer.Exit(1 if result.verdict == "FAIL" else 0)
+
+
+_VERDICT_STYLE = {"PASS": "bold green", "WARN": "bold yellow", "FAIL": "bold red"}
+_VERDICT_TEXT = {
+    "PASS": "use it",
+    "WARN": "usable within the sigmas below; follow the advice to tighten it",
+    "FAIL": "do not use this extrinsic",
+}
 
 
 def print_result(result: Any, out: Path) -> None:
+    """The verdict, its reasons, the extrinsic and its uncertainty, per-observation residuals."""
     from rich.console import Console
     from rich.table import Table
 
+    from icpnp.geometry import quat_xyzw_from_T
+
     con = Console()
-    status = "[green]PASS[/green]" if result.quality_ok else "[red]FAIL[/red]"
-    con.print(f"quality check: {status}   method: {result.method}   converged: {result.converged}")
+    v = result.verdict
+    con.print(
+        f"[{_VERDICT_STYLE[v]}]{v}[/]: {_VERDICT_TEXT[v]}   (method {result.method}, "
+        f"{result.iterations} iterations, converged: {result.converged})"
+    )
     for r in result.quality_reasons:
-        con.print(f"  [red]-[/red] {r}")
+        con.print(f"  [red]x[/red] {r}")
     for w in result.warnings:
         con.print(f"  [yellow]![/yellow] {w}")
     t = Table(title="per observation", show_lines=False)
@@ -157,14 +186,37 @@ def print_result(result: Any, out: Path) -> None:
             f"{100 * o.inside_fraction:.0f}%",
         )
     con.print(t)
-    u = result.uncertainty
+    T = result.T_cam_lidar
     con.print(
-        "sigma roll/pitch/yaw deg: "
-        + " ".join(f"{v:.3f}" for v in u.sigma_rpy_deg)
-        + "   sigma x/y/z m: "
-        + " ".join(f"{v:.4f}" for v in u.sigma_xyz_m)
+        "T_cam_lidar (p_cam = R p_lidar + t): t = "
+        + " ".join(f"{x:+.4f}" for x in T[:3, 3])
+        + " m, quat_xyzw = "
+        + " ".join(f"{x:+.5f}" for x in quat_xyzw_from_T(T))
     )
-    con.print(f"wrote {out / 'extrinsic.yaml'} and {out / 'report.json'}")
+    u = result.uncertainty
+    corr = u.strongest_correlation
+    con.print(
+        "sigma roll/pitch/yaw: "
+        + " ".join(f"{v:.3f}" for v in u.sigma_rpy_deg)
+        + " deg   x/y/z: "
+        + " ".join(f"{100 * v:.2f}" for v in u.sigma_xyz_m)
+        + f" cm   strongest correlation {corr['between'][0]}-{corr['between'][1]} "
+        f"{corr['coefficient']:+.2f}"
+    )
+    boot = getattr(u, "bootstrap", None)
+    if boot:
+        con.print(
+            f"bootstrap over {boot['observations']} observations ({boot['samples']} resamples): "
+            "sigma "
+            + " ".join(f"{v:.3f}" for v in boot["sigma_rpy_deg"])
+            + " deg, "
+            + " ".join(f"{100 * v:.2f}" for v in boot["sigma_xyz_m"])
+            + " cm"
+        )
+    wrote = [out / "extrinsic.yaml", out / "report.json"]
+    if (out / "report.html").is_file():
+        wrote.append(out / "report.html")
+    con.print("wrote " + ", ".join(str(p) for p in wrote))
 
 
 @app.command()

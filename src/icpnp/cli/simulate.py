@@ -112,7 +112,8 @@ def demo(
     seed: Annotated[int, typer.Option(help="Random seed of the scene.")] = 0,
     method: Annotated[str, typer.Option(help="default, closest or closest-affine.")] = "default",
 ) -> None:
-    """Simulate the paper's scenario and calibrate it end to end, printing the Table 2 errors.
+    """Simulate the paper's scenario and calibrate it end to end, printing the Table 2 errors
+    and writing the report (OUT/result/report.html).
 
     Two frames of a Jackal-sized robot 3-4 m ahead, an OS1-32-like lidar, a 640x480 camera, and
     an initial guess 45 deg off in roll, pitch and yaw and 0.5 m off on each axis.
@@ -136,6 +137,9 @@ def demo(
     except IcpnpError as err:
         fail(str(err))
     print_result(result, out / "result")
+    report = out / "result" / "report.html"
+    if report.is_file():
+        typer.echo(f"report: {report} (open it in a browser)")
     typer.echo(
         "two frames of a 0.5 m robot determine the extrinsic only to about a degree: the sigmas "
         "above say how far to trust this run, benchmarks/table2.py measures the spread over many "
@@ -151,7 +155,7 @@ def demo(
             result.T_cam_lidar, sim.T_cam_lidar_true, sim.dataset.camera, _object_points(sim)
         )
     )
-    raise typer.Exit(0 if result.quality_ok else 1)
+    raise typer.Exit(1 if result.verdict == "FAIL" else 0)
 
 
 def _object_points(sim: Any) -> Any:

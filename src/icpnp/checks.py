@@ -1,0 +1,306 @@
+"""Plain-language checks of a calibration's data and result, and the verdict they add up to.
+
+Each check looks at one way the data can leave the extrinsic poorly determined (too few or too
+small observations, all at one depth or in one image region, an object that did not move) or one
+way the result can be wrong (it does not fit the masks, it did not converge, some observation is
+an outlier). A check that fires says what was seen, in numbers, and what to do about it.
+
+Levels: ``fail`` checks make the verdict FAIL (do not use the extrinsic); ``warn`` checks make it
+WARN (usable, with the stated uncertainty; follow the advice to tighten it); ``info`` checks note
+something that limits a few observations but not the result (a far frame among near ones).
+No fail or warn: PASS.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.camera import Camera
+from icpnp.config import QualityConfig
+from icpnp.geometry import rotation_angle_deg
+from icpnp.observations import Observation
+from icpnp.quality import ObservationReport, Uncertainty, geometry_warnings
+
+FloatArray = NDArray[np.float64]
+
+FAIL = "fail"
+WARN = "warn"
+INFO = "info"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One finding: a stable code (for scripts), a level and the message for people."""
+
+    code: str
+    level: str
+    message: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def verdict_of(checks: list[Check]) -> str:
+    """FAIL if any check failed, WARN if any warned, else PASS."""
+    levels = {c.level for c in checks}
+    return "FAIL" if FAIL in levels else "WARN" if WARN in levels else "PASS"
+
+
+# ----------------------------------------------------------------------------- the result
+def result_checks(
+    reports: list[ObservationReport],
+    unc: Uncertainty,
+    T: FloatArray,
+    T0: FloatArray,
+    converged: bool,
+    cfg: QualityConfig,
+    check_deviation: bool = True,
+) -> list[Check]:
+    """Does the estimate fit the masks, did it converge, is it determined well enough to use?"""
+    out = []
+    if not converged:
+        out.append(Check("not-converged", FAIL, "the solve did not converge"))
+    mean_iou = float(np.mean([r.iou for r in reports]))
+    if mean_iou < cfg.min_iou:
+        out.append(
+            Check(
+                "low-iou",
+                FAIL,
+                f"the projected lidar objects overlap their masks poorly (mean IoU "
+                f"{mean_iou:.2f} < {cfg.min_iou:.2f}): a wrong local minimum, or masks and "
+                "points of different objects",
+            )
+        )
+    ratio = np.nanmedian([r.edge_rms_ratio for r in reports])
+    if not np.isfinite(ratio) or ratio > cfg.max_edge_rms_ratio:
+        out.append(
+            Check(
+                "edge-residual",
+                FAIL,
+                f"silhouette edges miss the mask outlines by {ratio:.1f}x their expected "
+                f"error (limit {cfg.max_edge_rms_ratio:.1f}x)",
+            )
+        )
+    if check_deviation:
+        dev = rotation_angle_deg(T[:3, :3], T0[:3, :3])
+        if dev > cfg.max_init_deviation_deg:
+            out.append(
+                Check(
+                    "init-deviation",
+                    FAIL,
+                    f"the result is turned {dev:.0f} deg from the initial guess/mounting (limit "
+                    f"{cfg.max_init_deviation_deg:.0f}): wrong mounting, or the lidar points "
+                    "are not the masked object; try --mounting all if the mounting is unknown",
+                )
+            )
+    for r in reports:
+        if r.in_image_fraction < 0.5:
+            out.append(
+                Check(
+                    "out-of-image",
+                    FAIL,
+                    f"{r.frame}/{r.object}: most object points project outside the image",
+                )
+            )
+    out += _uncertainty_checks(unc, cfg)
+    return out
+
+
+def _uncertainty_checks(unc: Uncertainty, cfg: QualityConfig) -> list[Check]:
+    worst_rot = max(unc.sigma_rpy_deg)
+    worst_trans = max(unc.sigma_cam_xyz_m)
+    if worst_rot > cfg.fail_sigma_rotation_deg or worst_trans > cfg.fail_sigma_translation_m:
+        return [
+            Check(
+                "undetermined",
+                FAIL,
+                f"the data do not determine the extrinsic: sigma up to {worst_rot:.1f} deg and "
+                f"{100 * worst_trans:.0f} cm (limits {cfg.fail_sigma_rotation_deg:.1f} deg, "
+                f"{100 * cfg.fail_sigma_translation_m:.0f} cm). Add frames with the object at "
+                "other distances and in other parts of the image",
+            )
+        ]
+    return [Check("weak-geometry", WARN, m) for m in geometry_warnings(unc, cfg)]
+
+
+# ----------------------------------------------------------------------------- the data
+def data_checks(
+    obs: list[Observation],
+    reports: list[ObservationReport],
+    camera: Camera,
+    cfg: QualityConfig,
+) -> list[Check]:
+    """Observability and data checks (warnings): what in the recording limits the result."""
+    out = []
+    if len(obs) < 2:
+        out.append(
+            Check(
+                "few-observations",
+                WARN,
+                f"only one observation ({obs[0].label}): add a frame with the object elsewhere "
+                "in view",
+            )
+        )
+    out += _small_or_far(obs, cfg)
+    if len(obs) >= 2:
+        out += _one_depth(obs, cfg)
+        out += _one_region(obs, camera, cfg)
+        out += _little_motion(obs, cfg)
+    out += _mask_shape(reports, cfg)
+    out += _outliers(reports, cfg)
+    return out
+
+
+def _labels(items: list[str]) -> str:
+    return ", ".join(items[:6]) + (f" and {len(items) - 6} more" if len(items) > 6 else "")
+
+
+def _mask_box(mask: NDArray[np.bool_]) -> tuple[int, int]:
+    rows, cols = np.nonzero(mask.any(axis=1))[0], np.nonzero(mask.any(axis=0))[0]
+    return int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
+
+
+def _small_or_far(obs: list[Observation], cfg: QualityConfig) -> list[Check]:
+    small, far = [], []
+    for o in obs:
+        w, h = _mask_box(o.mask)
+        if min(w, h) < cfg.min_mask_height_px:
+            small.append(f"{o.label} ({w}x{h} px)")
+        rings = len(np.unique(o.beam))
+        if rings < cfg.min_object_rings:
+            dist = float(np.median(np.linalg.norm(o.points_lidar, axis=1)))
+            far.append(f"{o.label} ({rings} rings at {dist:.1f} m)")
+    out = []
+    half = len(obs) / 2.0
+    if small:
+        out.append(
+            Check(
+                "small-object",
+                WARN if len(small) >= half else INFO,
+                f"object small in the image: {_labels(small)}; each pixel of mask error turns "
+                "the result a lot. Record it closer or use a bigger object",
+            )
+        )
+    if far:
+        out.append(
+            Check(
+                "far-object",
+                WARN if len(far) >= half else INFO,
+                f"few lidar rings cross the object: {_labels(far)}; its top and bottom are "
+                "barely sampled. Record it closer (or use a lidar with more beams)",
+            )
+        )
+    return out
+
+
+def _one_depth(obs: list[Observation], cfg: QualityConfig) -> list[Check]:
+    d = np.array([np.median(np.linalg.norm(o.points_lidar, axis=1)) for o in obs])
+    if d.max() >= cfg.min_depth_ratio * d.min():
+        return []
+    return [
+        Check(
+            "one-depth",
+            WARN,
+            f"all observations are at about one distance ({d.min():.1f}-{d.max():.1f} m): "
+            "a turn of the camera and a shift along its axis explain them alike. Record the "
+            "object nearer and farther as well",
+        )
+    ]
+
+
+def _mask_centre(mask: NDArray[np.bool_]) -> FloatArray:
+    rows, cols = np.nonzero(mask)
+    return np.array([cols.mean(), rows.mean()])
+
+
+def _one_region(obs: list[Observation], camera: Camera, cfg: QualityConfig) -> list[Check]:
+    c = np.array([_mask_centre(o.mask) for o in obs])
+    diag = float(np.hypot(camera.width, camera.height))
+    spread = float(np.max(np.linalg.norm(c[:, None] - c[None], axis=2))) / diag
+    if spread >= cfg.min_image_spread:
+        return []
+    return [
+        Check(
+            "one-region",
+            WARN,
+            f"all masks are in one part of the image (their centres span {100 * spread:.0f}% of "
+            "the image diagonal): record the object in other parts of the image too",
+        )
+    ]
+
+
+def _little_motion(obs: list[Observation], cfg: QualityConfig) -> list[Check]:
+    """A frame whose every object sits where it sat in an earlier frame repeats that frame."""
+    centres: dict[str, dict[str, FloatArray]] = defaultdict(dict)
+    for o in obs:
+        centres[o.frame][o.name] = o.points_lidar.mean(axis=0)
+    stems = list(centres)
+    repeats = []
+    for j, later in enumerate(stems):
+        for earlier in stems[:j]:
+            if not set(centres[later]) <= set(centres[earlier]):
+                continue
+            moved = max(
+                float(np.linalg.norm(c - centres[earlier][n])) for n, c in centres[later].items()
+            )
+            if moved < cfg.min_motion_m:
+                repeats.append(f"{later} vs {earlier} ({100 * moved:.0f} cm)")
+                break
+    if not repeats:
+        return []
+    return [
+        Check(
+            "little-motion",
+            WARN if len(repeats) == len(stems) - 1 else INFO,
+            f"objects barely moved between frames: {_labels(repeats)}; such a frame adds "
+            "little. Move the object (or the robot) by a metre or more between frames",
+        )
+    ]
+
+
+def _mask_shape(reports: list[ObservationReport], cfg: QualityConfig) -> list[Check]:
+    bad = [
+        f"{r.frame}/{r.object} (IoU {r.iou:.2f})"
+        for r in reports
+        if r.iou < cfg.min_observation_iou
+    ]
+    if not bad or (len(bad) == len(reports) and len(reports) > 1):
+        return []  # all of them poor: the result itself is off (the IoU check fails it)
+    return [
+        Check(
+            "mask-shape",
+            WARN,
+            f"mask and lidar footprint disagree: {_labels(bad)}; the mask may include another "
+            "object or miss part of this one. Check those masks",
+        )
+    ]
+
+
+def _outliers(reports: list[ObservationReport], cfg: QualityConfig) -> list[Check]:
+    ratios = np.array([r.edge_rms_ratio for r in reports])
+    ok = np.isfinite(ratios)
+    if ok.sum() < 3:
+        return []
+    med = float(np.median(ratios[ok]))
+    limit = cfg.outlier_residual_factor * max(med, 1.0)
+    bad = [
+        f"{r.frame}/{r.object} ({q:.1f}x)"
+        for r, q in zip(reports, ratios, strict=True)
+        if np.isfinite(q) and q > limit
+    ]
+    if not bad:
+        return []
+    return [
+        Check(
+            "outlier",
+            WARN,
+            f"outlier residuals: {_labels(bad)} their expected error, the others' median "
+            f"{med:.1f}x. Their mask is off, or lidar and camera were not in sync (motion "
+            "blur, a moving object): check or drop those frames",
+        )
+    ]

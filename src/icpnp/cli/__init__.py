@@ -18,12 +18,6 @@ from icpnp.cli import (  # noqa: F401  (registers the commands)
     convert,
     export,
     formats,
-    simulate,
-)
-    calibrate,
-    convert,
-    export,
-    formats,
     label,
     simulate,
 )

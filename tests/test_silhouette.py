@@ -108,3 +108,18 @@ def test_ring_helpers():
     assert abs(beam_phase(az, STEP) - 0.3 * STEP) < 1e-12
     pts = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], 1)
     assert abs(azimuth_step(pts, np.zeros(10, np.int64)) - STEP) < 1e-12
+
+
+def test_a_missing_return_inside_the_object_is_not_a_top_edge():
+    """Glass or black paint returns nothing: the point under such a hole is not the outline.
+    Only the end of each column (no object point in any beam above) makes a top edge."""
+    stagger = np.zeros(16)
+    p, ring = _wall_scan(stagger)
+    az = np.arctan2(p[:, 1], p[:, 0])
+    hole = (ring == 6) & (np.abs(az) < 0.03)  # a window: beam 6 returns nothing there
+    sil = extract_silhouette(p[~hole], ring[~hole].astype(np.int64), _geometry(stagger))
+    top = sil.kind == TOP
+    anchors_el = np.arctan2(sil.anchor_lidar[top, 2], np.hypot(*sil.anchor_lidar[top, :2].T))
+    assert np.allclose(anchors_el, ELEV[10])  # every top edge on the real top, none at beam 5
+    full = extract_silhouette(p, ring.astype(np.int64), _geometry(stagger))
+    assert top.sum() == (full.kind == TOP).sum()

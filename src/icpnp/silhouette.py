@@ -229,12 +229,15 @@ def extract_silhouette(
     if len(table) >= 2:
         by_beam = {int(b): np.sort(az[beam == b]) for b in beams}
         for kind, step in [(TOP, 1)] + ([(BOTTOM, -1)] if bottom_edges else []):
+            beyond = _beyond(by_beam, step)
             for b in by_beam:
                 nb = b + step
                 if nb < 0 or nb >= len(table):
                     continue  # the object reaches the edge of the lidar's field of view
                 idx = np.nonzero(beam == b)[0]
-                free = _no_neighbour(az[idx], by_beam.get(nb), dphi)
+                # the end of its column: no point of the object in ANY beam beyond (a return
+                # missing inside the object, on glass or black paint, is not its outline)
+                free = _no_neighbour(az[idx], beyond.get(b), dphi)
                 gap = float(table[nb] - table[b])
                 edges += [
                     (int(j), kind, 0.0, gap, abs(gap) / np.sqrt(12.0), 1000 * kind + b)
@@ -282,6 +285,17 @@ def _outline_range(
             r_max = float(rng[near].max()) + 0.05
             r_edge[k] = float(np.clip(z_top / np.sin(el_mid[k]), rng[j[k]], max(r_max, rng[j[k]])))
     return r_edge
+
+
+def _beyond(by_beam: dict[int, FloatArray], step: int) -> dict[int, FloatArray]:
+    """For each beam, the sorted azimuths of the object's points in all beams beyond it (above
+    for step +1, below for -1)."""
+    out: dict[int, FloatArray] = {}
+    acc = np.zeros(0)
+    for b in sorted(by_beam, reverse=step > 0):
+        out[b] = acc
+        acc = np.sort(np.concatenate([acc, by_beam[b]]))
+    return out
 
 
 def _no_neighbour(

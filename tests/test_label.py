@@ -372,3 +372,17 @@ def test_real_frame_cli_with_objects(tmp_path):
     assert summary["labels"] == {"0": "background", "1": "003", "2": "004"}
     assert summary["points_per_label"]["004"] >= 400
     assert cv2.imread(str(out / "1.png")).shape == (1200, 1920, 3)
+
+
+def test_cli_label_with_the_datasets_reference_extrinsic(simulated, tmp_path):
+    root, _ = simulated
+    # the simulated folder layout carries no reference: a clear error, not a default
+    r = _run("label", root / "data", "-e", "reference", "-o", tmp_path / "o")
+    assert r.exit_code == 2 and "no reference extrinsic" in r.output
+    if not CALIBANYTHING_1.is_dir():
+        pytest.skip("../shared/data/calibanything-ours/1 is not present")
+    out = tmp_path / "ref"
+    r = _run("label", CALIBANYTHING_1, "-e", "reference", "-o", out, "--objects", "003,004", "-q")
+    assert r.exit_code == 0, r.output
+    counts = json.loads((out / "labels.json").read_text())["points_per_label"]
+    assert counts["004"] >= 400 and counts["003"] >= 200

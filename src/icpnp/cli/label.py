@@ -59,7 +59,10 @@ def label(
         typer.Option(
             "--extrinsic",
             "-e",
-            help="Extrinsic YAML, or a 'calibrate' results folder holding extrinsic.yaml.",
+            help=(
+                "Extrinsic YAML, a 'calibrate' results folder holding extrinsic.yaml, or "
+                "'reference' for the dataset's own (KITTI, CalibAnything, mmdet3d)."
+            ),
         ),
     ],
     out: Annotated[
@@ -103,7 +106,7 @@ def label(
 
     Example: [bold]icpnp label DATA --extrinsic results/ --out labels/[/bold]
     (results/ from [bold]icpnp calibrate[/bold]), or on a CalibAnything frame:
-    [bold]icpnp label frame1 -e ref.yaml -o out --objects 003 --objects 004[/bold]
+    [bold]icpnp label frame1 -e reference -o out --objects 003,004[/bold]
     """
     from icpnp.dataset import load_dataset
     from icpnp.dataset.extrinsic import read_extrinsic
@@ -116,7 +119,8 @@ def label(
         fail(f"unknown --cloud-format {cloud_format!r}; choose pcd or ply")
     try:
         config = LabelConfig.from_dict(parse_sets(set_))
-        T_cam_lidar = read_extrinsic(_extrinsic_file(extrinsic))
+        use_reference = str(extrinsic) == "reference" and not extrinsic.exists()
+        T_cam_lidar = None if use_reference else read_extrinsic(_extrinsic_file(extrinsic))
         dataset = load_dataset(
             data,
             format_,
@@ -133,6 +137,10 @@ def label(
                 kitti_camera,
             ),
         )
+        if T_cam_lidar is None:
+            if dataset.T_cam_lidar_reference is None:
+                fail(f"{data}: this dataset carries no reference extrinsic; give --extrinsic FILE")
+            T_cam_lidar = dataset.T_cam_lidar_reference
         names = _object_names(dataset, objects)
         runs = [
             _label_frame(f, dataset.camera, T_cam_lidar, names, method, config)

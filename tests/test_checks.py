@@ -10,11 +10,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from icpnp.calibrate import solve
-from icpnp.checks import FAIL, INFO, WARN, data_checks, verdict_of
+from icpnp.checks import FAIL, INFO, WARN, data_checks, result_checks, verdict_of
 from icpnp.config import CalibrationConfig, QualityConfig
 from icpnp.geometry import invert_T
 from icpnp.matching import MaskField
 from icpnp.observations import Observation
+from icpnp.quality import ObservationReport, Uncertainty
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import truth_observations
 
@@ -180,3 +181,66 @@ def test_bootstrap_agrees_on_good_data_and_not_on_inconsistent_masks(good):
     rb = _solve(sim, bad)
     bb = bootstrap_spread(bad, cam, rb.T_cam_lidar, cfg, rb.uncertainty, 20)
     assert max(bb["ratio"]) > 3.0 and max(bb["ratio"]) > 1.5 * max(b["ratio"]), bb["ratio"]
+
+
+def _report(iou: float = 0.8, ratio: float = 1.0) -> ObservationReport:
+    return ObservationReport("f0", "object", 100, 30, iou, 2.0, ratio, 0.98, 0.3, 1.0)
+
+
+def _unc(sigma_rpy_deg, sigma_cam_xyz_m) -> Uncertainty:
+    return Uncertainty(
+        tuple(sigma_rpy_deg),
+        tuple(sigma_cam_xyz_m),
+        tuple(sigma_cam_xyz_m),
+        {"between": ["yaw", "y"], "coefficient": 0.1},
+        1.0,
+        np.eye(6).tolist(),
+    )
+
+
+@pytest.mark.parametrize(
+    ("rpy", "xyz"),
+    [
+        ((np.nan, 0.1, 0.1), (0.01, 0.01, 0.01)),
+        ((0.1, 0.1, 0.1), (0.01, np.nan, 0.01)),
+        ((0.1, np.nan, 0.1), (0.01, 0.01, 0.01)),  # max() and ">" let NaN through
+    ],
+)
+def test_a_nan_sigma_is_undetermined_not_pass(rpy, xyz):
+    T = np.eye(4)
+    ok = result_checks([_report()], _unc((0.1,) * 3, (0.01,) * 3), T, T, True, QualityConfig())
+    assert verdict_of(ok) == "PASS", ok
+    checks = result_checks([_report()], _unc(rpy, xyz), T, T, True, QualityConfig())
+    assert "undetermined" in {c.code for c in checks} and verdict_of(checks) == "FAIL"
+
+
+def test_no_or_nan_iou_and_no_edges_fail_with_a_readable_reason():
+    T, unc, cfg = np.eye(4), _unc((0.1,) * 3, (0.01,) * 3), QualityConfig()
+    for reports in ([], [_report(iou=float("nan"))]):
+        checks = result_checks(reports, unc, T, T, True, cfg)
+        assert "low-iou" in {c.code for c in checks} and verdict_of(checks) == "FAIL"
+    (edge,) = [c for c in result_checks([_report(ratio=np.nan)], unc, T, T, True, cfg)]
+    assert edge.code == "edge-residual" and "nan" not in edge.message
+
+
+def test_a_direction_the_data_do_not_constrain_is_undetermined_not_exact():
+    """A rank-deficient problem must not look perfectly determined (pinv gives zero variance)."""
+    from icpnp.quality import uncertainty
+
+    class Lin:
+        def __init__(self):
+            rng = np.random.default_rng(0)
+            self.J = rng.normal(size=(50, 6))
+            self.J[:, 2] = 0.0  # nothing constrains the third direction
+            self.r = rng.normal(size=50)
+            self.kind = np.zeros(50, int)
+
+    class Objective:
+        def set_edge_sigmas(self, T):
+            pass
+
+        def linearize(self, T):
+            return Lin()
+
+    u = uncertainty([], None, np.eye(4), Objective(), 2.0, "huber")  # type: ignore[arg-type]
+    assert max(u.sigma_rpy_deg) > 1e3 and np.isfinite(u.sigma_rpy_deg).all()

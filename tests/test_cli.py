@@ -146,3 +146,10 @@ def test_progress_reports_each_stage_and_quiet_prints_nothing(simulated, tmp_pat
         "calibrate", root / "data", "--init", root / "init.yaml", "--out", tmp_path / "q", "--quiet"
     )
     assert r.exit_code == 0 and r.output.strip() == "", r.output
+
+
+def test_set_values_in_exponent_notation_are_numbers(tmp_path):
+    r = _run("simulate", "paper", tmp_path / "s", "--set", "mask_noise_px=1e-1", "--frames", "2")
+    assert r.exit_code == 0, r.output
+    r = _run("simulate", "paper", tmp_path / "t", "--set", "mask_noise_px=[1")
+    assert r.exit_code == 2 and "cannot parse" in r.output

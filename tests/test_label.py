@@ -218,6 +218,28 @@ def test_bad_inputs_raise_typed_errors():
     )
 
 
+def test_infinite_weights_and_huge_kernels_are_config_errors():
+    """An infinite weight once made the graph NaN: every point background, exit 0."""
+    for key in ("pixel_weight", "self_weight", "distance_scale_m", "tolerance"):
+        with pytest.raises(ConfigError, match="finite"):
+            LabelConfig(**{key: float("inf")})
+        with pytest.raises(ConfigError, match="finite"):
+            LabelConfig.from_dict({key: "nan"})
+    with pytest.raises(ConfigError, match="from 1 to 101"):
+        LabelConfig(pixel_kernel_px=100001)  # once a 75 GiB allocation and a traceback
+
+
+def test_set_values_in_exponent_notation_are_floats():
+    # YAML 1.1 (PyYAML) reads "1e-3" as text; --set pixel_weight=1e-3 was "must be float"
+    assert LabelConfig.from_dict({"pixel_weight": "1e-3", "tolerance": "2"}) == LabelConfig(
+        pixel_weight=0.001, tolerance=2.0
+    )
+    with pytest.raises(ConfigError, match="must be float"):
+        LabelConfig.from_dict({"pixel_weight": "small"})
+    with pytest.raises(ConfigError, match="must be int"):
+        LabelConfig.from_dict({"n_neighbors": "1e1"})
+
+
 def test_draw_labels_colours_points_and_keeps_the_image_size():
     points, camera, T, masks, is_box = _toy()
     lab = lookup_labels(points, camera, T, masks)
@@ -268,6 +290,16 @@ def test_cli_label_writes_clouds_labels_pngs_and_summary(simulated, tmp_path):
         assert ((labels == 1) & truth).sum() >= 0.95 * truth.sum()
 
 
+def test_cli_label_set_takes_exponent_notation(simulated, tmp_path):
+    root, _ = simulated
+    out = tmp_path / "labels"
+    r = _run(
+        "label", root / "data", "-e", root / "truth.yaml", "-o", out, "--set", "tolerance=1e-4"
+    )
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "labels.json").read_text())["config"]["tolerance"] == 1e-4
+
+
 def test_cli_label_reads_a_results_folder_lookup_and_ply(simulated, tmp_path):
     root, _ = simulated
     results = tmp_path / "res"
@@ -291,6 +323,8 @@ def test_cli_label_reads_a_results_folder_lookup_and_ply(simulated, tmp_path):
         (["--method", "magic"], "unknown --method"),
         (["--cloud-format", "las"], "unknown --cloud-format"),
         (["--set", "sigma=2"], "unknown label option"),
+        (["--set", "self_weight=.inf"], "must be finite"),
+        (["--set", "pixel_kernel_px=100001"], "pixel_kernel_px must be odd, from 1 to 101"),
     ],
 )
 def test_cli_label_bad_options_exit_2_with_one_line(simulated, tmp_path, extra, needle):
@@ -386,3 +420,17 @@ def test_cli_label_with_the_datasets_reference_extrinsic(simulated, tmp_path):
     assert r.exit_code == 0, r.output
     counts = json.loads((out / "labels.json").read_text())["points_per_label"]
     assert counts["004"] >= 400 and counts["003"] >= 200
+
+
+def test_cli_label_refuses_an_object_named_background(tmp_path):
+    import shutil
+
+    s = sim("paper", 2, images=False)
+    root = tmp_path / "d"
+    write_simulation(s, root)
+    data = root / "data"
+    for f in sorted((data / "masks").glob("*.png")):
+        (data / "masks" / f.stem).mkdir()
+        shutil.move(f, data / "masks" / f.stem / "background.png")
+    r = _run("label", data, "-e", root / "truth.yaml", "-o", tmp_path / "o")
+    assert r.exit_code == 2 and "named 'background'" in r.output

@@ -26,6 +26,7 @@ from icpnp.report import write_report
 from icpnp.report.chart import chart_png, chart_svg, convergence_charts, log_ticks
 from icpnp.report.overlay import (
     BACKGROUND_BGR,
+    ProjectedPoints,
     inside_fraction,
     object_points,
     project_frame,
@@ -106,6 +107,44 @@ def test_after_puts_object_points_inside_the_masks_before_does_not(run):
         uv = np.rint(after.objects["object"].uv_px[after.objects["object"].valid]).astype(int)
         drawn = pics.after[uv[:, 1], uv[:, 0]].astype(int)
         assert np.abs(drawn - np.array(BACKGROUND_BGR)).sum(axis=1).mean() > 100
+
+
+def test_after_caption_gives_the_tables_inside_fraction(run):
+    """The 'after' caption and the per-observation table count the same points inside the mask
+    (the caption once looked up the nearest pixel, the table the outline's signed distance, and
+    the page showed e.g. 99% and 98% for one observation)."""
+    _, out, dataset, result = run
+    html = (out / "report.html").read_text()
+    table = {(o.frame, o.object): o.inside_fraction for o in result.observations}
+    for frame in dataset.frames:
+        pics = frame_pictures(dataset, frame, result)
+        for name, got in pics.inside_after.items():
+            assert got == pytest.approx(table[(frame.stem, name)], abs=1e-12), (frame.stem, name)
+        shown = f"object points inside the mask: <b>{100 * pics.inside_after['object']:.0f}%</b>"
+        assert shown in html
+    # a point on a mask corner: its nearest pixel is in the mask, the outline passes inside it
+    mask = np.zeros((H, W), bool)
+    mask[:10, :10] = True
+    corner = ProjectedPoints(np.array([[9.45, 9.45], [5.0, 5.0]]), np.ones(2), np.ones(2, bool))
+    assert inside_fraction(corner, mask) == 0.5
+    assert inside_fraction(corner, np.ones((H, W), bool)) == 1.0
+    assert inside_fraction(corner, np.zeros((H, W), bool)) == 0.0
+
+
+def test_uncertainty_note_names_the_translation_row_it_shades(run, tmp_path):
+    """Only the camera-axes translation row is shaded (the check's axes); the note says so, so
+    that an unshaded 9 cm in the lidar-axes row does not read as 'within the 2 cm limit'."""
+    _, _, dataset, result = run
+    u = dataclasses.replace(
+        result.uncertainty, sigma_xyz_m=(0.09, 0.09, 0.09), sigma_cam_xyz_m=(0.09, 0.09, 0.09)
+    )
+    html = write_report(tmp_path, dataset, dataclasses.replace(result, uncertainty=u))[
+        "report"
+    ].read_text()
+    lidar_row = re.search(r"translation \(lidar axes\), cm</th>(.*?)</tr>", html).group(1)
+    camera_row = re.search(r"translation \(camera: [^<]*</th>(.*?)</tr>", html).group(1)
+    assert "weak" not in lidar_row and camera_row.count('class="weak"') == 3
+    assert "2 cm, checked in camera axes" in html
 
 
 def test_masks_only_frames_are_drawn_on_a_dark_canvas_images_on_the_image(run, tmp_path):

@@ -65,8 +65,8 @@ def result_checks(
     out = []
     if not converged:
         out.append(Check("not-converged", FAIL, "the solve did not converge"))
-    mean_iou = float(np.mean([r.iou for r in reports]))
-    if mean_iou < cfg.min_iou:
+    mean_iou = float(np.mean([r.iou for r in reports])) if reports else float("nan")
+    if not np.isfinite(mean_iou) or mean_iou < cfg.min_iou:  # NaN fails, never passes
         out.append(
             Check(
                 "low-iou",
@@ -76,8 +76,19 @@ def result_checks(
                 "points of different objects",
             )
         )
-    ratio = np.nanmedian([r.edge_rms_ratio for r in reports])
-    if not np.isfinite(ratio) or ratio > cfg.max_edge_rms_ratio:
+    ratios = np.array([r.edge_rms_ratio for r in reports], dtype=float)
+    ratios = ratios[np.isfinite(ratios)]
+    ratio = float(np.median(ratios)) if len(ratios) else float("nan")
+    if not np.isfinite(ratio):
+        out.append(
+            Check(
+                "edge-residual",
+                FAIL,
+                "no silhouette edge point could be compared with a mask outline (none "
+                "projects into the camera, or all lie where the masks meet the image border)",
+            )
+        )
+    elif ratio > cfg.max_edge_rms_ratio:
         out.append(
             Check(
                 "edge-residual",
@@ -112,8 +123,11 @@ def result_checks(
 
 
 def _uncertainty_checks(unc: Uncertainty, cfg: QualityConfig) -> list[Check]:
-    worst_rot = max(unc.sigma_rpy_deg)
-    worst_trans = max(unc.sigma_cam_xyz_m)
+    # a NaN sigma is no determination at all: it counts as infinite (max() and > would skip it)
+    worst_rot, worst_trans = (
+        float(np.max(np.where(np.isnan(s), np.inf, s)))
+        for s in (np.asarray(unc.sigma_rpy_deg, float), np.asarray(unc.sigma_cam_xyz_m, float))
+    )
     if worst_rot > cfg.fail_sigma_rotation_deg or worst_trans > cfg.fail_sigma_translation_m:
         return [
             Check(

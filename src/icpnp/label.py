@@ -34,6 +34,7 @@ leaks less ground into objects and still mends the outline (``benchmarks/labels.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -50,6 +51,8 @@ from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import is_rigid, transform_points
 
 FloatArray = NDArray[np.float64]
+MAX_PIXEL_KERNEL_PX = 101
+"""Largest pixel box side (a box of k^2 pixels per point: 5 in LDLS; beyond this, memory)."""
 BACKGROUND = 0
 """Label of background and unlabelled points (out of the camera's view, or in no mask)."""
 
@@ -64,7 +67,8 @@ class LabelConfig:
     distance_scale_m: float = 1.0
     """sigma of the point-to-point weight exp(-d^2 / sigma^2), metres."""
     pixel_kernel_px: int = 5
-    """Side of the pixel box around a point's projection that the point is joined to (odd)."""
+    """Side of the pixel box around a point's projection that the point is joined to (odd, at
+    most :data:`MAX_PIXEL_KERNEL_PX`)."""
     pixel_weight: float = 0.03
     """Weight of each point-to-pixel edge (before the row normalisation); the kNN edges weigh up
     to 1 each. Larger: labels follow the pixels more (less smoothing, settles sooner)."""
@@ -83,8 +87,16 @@ class LabelConfig:
     def __post_init__(self) -> None:
         if self.n_neighbors < 1 or self.max_iterations < 1 or self.patience < 1:
             raise ConfigError("n_neighbors, max_iterations and patience must be >= 1")
-        if self.pixel_kernel_px < 1 or self.pixel_kernel_px % 2 == 0:
-            raise ConfigError(f"pixel_kernel_px must be odd and >= 1, got {self.pixel_kernel_px}")
+        k = self.pixel_kernel_px
+        if k < 1 or k % 2 == 0 or k > MAX_PIXEL_KERNEL_PX:
+            raise ConfigError(
+                f"pixel_kernel_px must be odd, from 1 to {MAX_PIXEL_KERNEL_PX}, got {k}"
+            )
+        weights = (self.distance_scale_m, self.pixel_weight, self.tolerance, self.self_weight)
+        if not all(math.isfinite(v) for v in weights):  # inf weights make the graph NaN
+            raise ConfigError(
+                "distance_scale_m, pixel_weight, tolerance and self_weight must be finite"
+            )
         if not (self.distance_scale_m > 0 and self.pixel_weight > 0 and self.tolerance > 0):
             raise ConfigError("distance_scale_m, pixel_weight and tolerance must be > 0")
         if self.self_weight < 0:
@@ -103,6 +115,8 @@ class LabelConfig:
         typed: dict[str, Any] = {}
         for key, value in values.items():
             kind = type(getattr(defaults, key))
+            if kind is float and isinstance(value, str):
+                value = _float_or_text(value)  # YAML 1.1 reads "1e-3" (no dot) as text
             ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
             if not ok or (kind is not bool and isinstance(value, bool)):
                 raise ConfigError(f"label option {key} must be {kind.__name__}, got {value!r}")
@@ -373,6 +387,14 @@ def remove_outliers(
 
 
 # ----------------------------------------------------------------------------- helpers
+
+
+def _float_or_text(text: str) -> float | str:
+    """``text`` as a float when it spells one (``1e-3``, ``2``), else unchanged."""
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 def _check_inputs(

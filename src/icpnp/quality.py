@@ -156,6 +156,8 @@ class Uncertainty:
 
 
 _NAMES = ("roll", "pitch", "yaw", "x", "y", "z")
+UNDETERMINED_VARIANCE = 1e6
+"""Variance (rad^2 or m^2) given to directions the final problem does not constrain at all."""
 
 
 def uncertainty(
@@ -175,7 +177,12 @@ def uncertainty(
     H = lin.J.T @ (w[:, None] * lin.J)
     dof = max(int(active.sum()) - 6, 1)
     scale2 = float((w * lin.r**2)[active].sum() / dof)
-    cov_left = np.linalg.pinv(H) * max(scale2, 1.0) * inflation**2
+    # a direction the data say nothing about gets a huge variance (pinv would give it zero,
+    # i.e. "perfectly determined"); huge and finite, so the report stays valid JSON
+    evals, evecs = np.linalg.eigh(0.5 * (H + H.T))
+    tiny = evals <= 1e-12 * max(float(evals.max()), 1e-300)
+    inv = np.where(tiny, UNDETERMINED_VARIANCE, 1.0 / np.where(tiny, 1.0, evals))
+    cov_left = (evecs * inv) @ evecs.T * max(scale2, 1.0) * inflation**2
     R, t = T[:3, :3], T[:3, 3]
     tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
     # left perturbation (w_cam, v_cam) -> rotation in lidar axes and translation error

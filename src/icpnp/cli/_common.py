@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -46,7 +47,11 @@ def _main(
     """icpnp: lidar-camera extrinsic calibration without a target."""
 
 
+_EXPONENT_NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def parse_sets(values: list[str] | None) -> dict[str, Any]:
+    """``--set key=value`` items as a dict; values parsed as YAML (numbers, lists, text)."""
     import yaml
 
     out: dict[str, Any] = {}
@@ -54,7 +59,13 @@ def parse_sets(values: list[str] | None) -> dict[str, Any]:
         if "=" not in item:
             fail(f"--set expects key=value, got {item!r}")
         key, raw = item.split("=", 1)
-        out[key.strip().replace("-", "_")] = yaml.safe_load(raw)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            fail(f"--set {key.strip()}: cannot parse {raw!r}")
+        if isinstance(value, str) and _EXPONENT_NUMBER.fullmatch(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as text
+        out[key.strip().replace("-", "_")] = value
     return out
 
 

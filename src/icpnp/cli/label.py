@@ -171,14 +171,18 @@ def _object_names(dataset: Any, objects: list[str] | None) -> list[str]:
     from icpnp.errors import DatasetError
 
     known = dataset.object_names()
-    if not objects:
-        return list(known)
-    objects = [n.strip() for item in objects for n in item.split(",") if n.strip()]
-    unknown = [n for n in objects if n not in known]
+    chosen = [n.strip() for item in objects or [] for n in item.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in known]
     if unknown:
         shown = ", ".join(known[:20]) + (" ..." if len(known) > 20 else "")
         raise DatasetError(f"no mask named {', '.join(unknown)} in the dataset (masks: {shown})")
-    return list(dict.fromkeys(objects))
+    names = list(dict.fromkeys(chosen)) if chosen else list(known)
+    if "background" in names:
+        raise DatasetError(
+            "an object is named 'background', the name of label 0: rename its mask "
+            "(or leave it out with --objects)"
+        )
+    return names
 
 
 def _label_frame(

@@ -179,7 +179,8 @@ def uncertainty_card(result: CalibrationResult, quality: QualityConfig) -> str:
         f'<p class="note">Strongest rotation-translation correlation: {names} '
         f"(<b>{num(coef, 3)}</b>); near ±1 the two trade off and the data cannot separate "
         f"them. Residual scale {num(u.residual_scale, 2)} (1 = the noise model fits). "
-        f"Shaded: above the warning limit ({rot_lim:g} deg, {100 * tr_lim:g} cm).</p>"
+        f"Shaded: above the warning limit ({rot_lim:g} deg; {100 * tr_lim:g} cm, checked in "
+        "camera axes).</p>"
         f"{correlation_table(u.covariance)}</div>"
     )
 

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.types import Frame
 from icpnp.geometry import transform_points
+from icpnp.matching import MaskField
 from icpnp.result import CalibrationResult
 
 FloatArray = NDArray[np.float64]
@@ -104,16 +105,28 @@ def project_frame(
     )
 
 
-def inside_fraction(projected: ProjectedPoints, mask: BoolArray) -> float:
-    """Fraction of all the points (visible or not) that land on a True pixel of ``mask``."""
+def inside_fraction(projected: ProjectedPoints, mask: BoolArray | MaskField) -> float:
+    """Fraction of all the points (visible or not) that project inside ``mask``.
+
+    Inside means a signed distance to the mask outline <= 0 (bilinear in
+    :class:`~icpnp.matching.MaskField`'s table), the test of the per-observation table's
+    ``inside_fraction`` (:func:`icpnp.quality.observation_report`), so that the captions and
+    the table give the same number for the same points and extrinsic.
+    """
     n = len(projected.valid)
     if n == 0:
         return 0.0
-    uv = np.rint(projected.uv_px[projected.valid]).astype(np.int64)
-    h, w = mask.shape
-    uv[:, 0] = np.clip(uv[:, 0], 0, w - 1)
-    uv[:, 1] = np.clip(uv[:, 1], 0, h - 1)
-    return float(mask[uv[:, 1], uv[:, 0]].sum() / n)
+    uv = projected.uv_px[np.isfinite(projected.uv_px).all(axis=1)]  # projected, in view or not
+    if isinstance(mask, MaskField):
+        field = mask
+    else:
+        m = np.asarray(mask, dtype=bool)
+        if not m.any() or m.all():  # no outline: MaskField refuses these masks
+            return float(len(uv) / n) if m.all() else 0.0
+        field = MaskField.from_mask(m)
+    if len(uv) == 0:
+        return 0.0
+    return float((field.signed_distance(uv)[0] <= 0).sum() / n)
 
 
 def display_scale(camera: Camera, max_width_px: int) -> float:

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.errors import IcpnpError
+from icpnp.matching import MaskField
 from icpnp.report.overlay import (
     ProjectedFrame,
     depth_range,
@@ -64,19 +65,27 @@ def frame_pictures(
     after = project_frame(cam, frame, objects, result.T_cam_lidar)
     near_far = depth_range(after)
     scale = display_scale(cam, max_width_px)
+    fields = {n: _mask_field(frame.masks[n]) for n in objects}
     return FramePictures(
         stem=frame.stem,
         before=object_overlay(frame, cam, before, near_far, scale, _title(frame, "before", before)),
         after=object_overlay(frame, cam, after, near_far, scale, _title(frame, "after", after)),
         scan=scan_overlay(frame, cam, after, near_far, scale, f"{frame.stem}  whole scan"),
-        inside_before={n: inside_fraction(p, frame.masks[n]) for n, p in before.objects.items()},
-        inside_after={n: inside_fraction(p, frame.masks[n]) for n, p in after.objects.items()},
+        inside_before={n: inside_fraction(p, fields[n]) for n, p in before.objects.items()},
+        inside_after={n: inside_fraction(p, fields[n]) for n, p in after.objects.items()},
         n_points={n: len(p) for n, p in objects.items()},
         near_far_m=near_far,
         has_image=frame.image is not None,
         n_scan=len(frame.cloud.points),
         n_scan_visible=after.scan.n_visible,
     )
+
+
+def _mask_field(mask: NDArray[np.bool_]) -> MaskField | NDArray[np.bool_]:
+    """The mask's distance tables (built once for before and after), or the mask itself when it
+    has no outline (empty or full)."""
+    m = np.asarray(mask, dtype=bool)
+    return m if not m.any() or m.all() else MaskField.from_mask(m)
 
 
 def _title(frame: Frame, kind: str, projected: ProjectedFrame) -> str:

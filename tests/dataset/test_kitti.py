@@ -300,3 +300,65 @@ def test_formats_command_lists_every_reader() -> None:
     listed = [line.split()[0] for line in out.output.splitlines() if line and line[0] != " "]
     assert listed == list(READERS)
     assert {"kitti-raw", "kitti-object", "mmdet3d"} <= set(listed)
+
+
+def test_flat_folder_is_listed_a_fixed_number_of_times(tmp_path: Path, monkeypatch) -> None:
+    # each .txt file used to list the folder three more times: quadratic (600 frames: 39 s)
+    import icpnp.dataset.kitti as kitti
+
+    listings: list[Path] = []
+    real = kitti._files
+
+    def counting(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
+        listings.append(folder)
+        return real(folder, suffixes)
+
+    monkeypatch.setattr(kitti, "_files", counting)
+    counts = []
+    for n in (2, 20):
+        flat = tmp_path / f"flat{n}"
+        flat.mkdir()
+        for k in range(n):
+            for suffix in (".bin", ".png", ".txt"):
+                (flat / f"{k:06d}{suffix}").write_bytes(b"")
+        listings.clear()
+        _, _, calibs, _ = kitti._object_files(flat, 2)
+        assert len(calibs) == n
+        counts.append(len(listings))
+    assert counts[0] == counts[1] <= 6
+
+
+def test_a_mask_folder_without_masks_is_named(tmp_path: Path) -> None:
+    scene, T = _kitti_scene(), _sim().T_cam_lidar_true
+    root = write_kitti_object(scene, T, tmp_path / "training")
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    (masks / "README.txt").write_text("masks go here\n")
+    # the error named the KITTI folder ("no KITTI object frame with a scan, an image ...")
+    with _raises_naming(masks, r"no mask image .* \(it holds README\.txt\)"):
+        load_dataset(root, options=ReadOptions(masks=masks))
+
+
+@pytest.mark.parametrize("cam", ["image_02", "image_03"])
+def test_reference_projects_as_the_devkit_formula(drive: Path, cam: str) -> None:
+    # independent of the reader's split of P: x = P_rect_0k · R_rect_00 · [R|T]_velo_to_cam · X
+    from icpnp.dataset.kitti_calib import read_calib_file
+    from icpnp.geometry import transform_points
+
+    cc = read_calib_file(drive.parent / "calib_cam_to_cam.txt")
+    vc = read_calib_file(drive.parent / "calib_velo_to_cam.txt")
+    R0, Tr = np.eye(4), np.eye(4)
+    R0[:3, :3] = cc["R_rect_00"].reshape(3, 3)
+    Tr[:3, :3], Tr[:3, 3] = vc["R"].reshape(3, 3), vc["T"]
+    P = cc[f"P_rect_0{cam[-1]}"].reshape(3, 4)
+    rng = np.random.default_rng(4)
+    X = np.column_stack(
+        [rng.uniform(3, 60, 500), rng.uniform(-15, 15, 500), rng.uniform(-2, 3, 500)]
+    )
+    x = (P @ R0 @ Tr @ np.column_stack([X, np.ones(len(X))]).T).T
+    ds = read_kitti_raw(drive, ReadOptions(kitti_camera=cam))
+    assert ds.T_cam_lidar_reference is not None
+    uv, ok = ds.camera.project(transform_points(ds.T_cam_lidar_reference, X))
+    front = x[:, 2] > 0.5
+    assert front.sum() > 400 and ok[front].all()
+    np.testing.assert_allclose(uv[front], x[front, :2] / x[front, 2:], atol=1e-3)

@@ -264,7 +264,7 @@ def test_mask_folder_errors(tmp_path: Path) -> None:
     with _raises_naming(masks, "no frame named zz in the dataset"):
         load_dataset(data, options=ReadOptions(masks=masks))
     (masks / "zz.png").unlink()
-    with _raises_naming(masks, "no frame of the dataset gets a mask"):
+    with _raises_naming(masks, "no mask image <stem>.png or <stem>/<name>.png in the mask folder"):
         load_dataset(data, options=ReadOptions(masks=masks))
     with _raises_naming(tmp_path / "nowhere", "no such mask folder"):
         load_dataset(data, options=ReadOptions(masks=tmp_path / "nowhere"))
@@ -356,3 +356,12 @@ def test_boxes_need_the_frames_image(tmp_path: Path) -> None:
     boxes.write_text("q car 30 15 59 49\n")
     with _raises_naming(boxes, "no frame named q"):
         load_dataset(data, options=ReadOptions(boxes=boxes))
+
+
+def test_a_box_file_without_boxes_is_named(tmp_path: Path) -> None:
+    data = write_folder(_small_dataset(), tmp_path / "data")
+    for name, text in (("boxes.txt", "# stem name x_min y_min x_max y_max\n"), ("b.json", "{}")):
+        path = tmp_path / name
+        path.write_text(text)
+        with _raises_naming(path, "the box file holds no box"):
+            load_dataset(data, options=ReadOptions(boxes=path))

@@ -151,3 +151,66 @@ def test_the_unpickler_builds_no_other_objects(tmp_path: Path) -> None:
     ok.write_bytes(pickle.dumps({"data_list": [{"a": np.float32(1.5), "b": np.arange(3)}]}))
     info = load_info(ok)
     np.testing.assert_array_equal(info["data_list"][0]["b"], [0, 1, 2])
+
+
+def _two_samples(folder: Path) -> tuple[Path, Path]:
+    """A KITTI-style info file of samples 000008 and 000009 (one rig); returns the .pkl and
+    sample 000009's scan."""
+    pkl = _kitti_info(folder)
+    info = pickle.loads(pkl.read_bytes())
+    second = pickle.loads(pickle.dumps(info["data_list"][0]))
+    second["images"]["CAM2"]["img_path"] = "000009.png"
+    second["lidar_points"]["lidar_path"] = "000009.bin"
+    info["data_list"].append(second)
+    pkl.write_bytes(pickle.dumps(info))
+    (folder / "000009.png").write_bytes((folder / "000008.png").read_bytes())
+    scan = folder / "000009.bin"
+    scan.write_bytes(_points(300, 4, seed=1).tobytes())
+    return pkl, scan
+
+
+def test_only_the_samples_kept_are_read(tmp_path: Path) -> None:
+    pkl, scan = _two_samples(tmp_path / "kitti")
+    assert [f.stem for f in read_mmdet3d(pkl).frames] == ["000008", "000009"]
+    scan.write_bytes(scan.read_bytes()[:-4])  # sample 000009's scan is now unreadable
+    with pytest.raises(DatasetError, match=re.escape(str(scan))):
+        read_mmdet3d(pkl)
+    # it used to read (and fail on) every sample's scan whatever max_frames or --masks said
+    assert [f.stem for f in read_mmdet3d(pkl, ReadOptions(max_frames=1)).frames] == ["000008"]
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    mask = np.zeros((H, W), np.uint8)
+    mask[5:20, 5:30] = 255
+    cv2.imwrite(str(masks / "000008.png"), mask)
+    ds = load_dataset(pkl, options=ReadOptions(masks=masks))
+    assert [f.stem for f in ds.frames] == ["000008"] and list(ds.frames[0].masks) == ["object"]
+
+
+@pytest.mark.parametrize("stamp", ["yesterday", float("nan"), [1.0]])
+def test_a_bad_timestamp_names_the_info_file(tmp_path: Path, stamp: object) -> None:
+    pkl = _nuscenes_info(tmp_path / "nus", {"CAM_FRONT": "front"})
+    info = pickle.loads(pkl.read_bytes())
+    info["data_list"][0]["timestamp"] = stamp
+    pkl.write_bytes(pickle.dumps(info))
+    with pytest.raises(DatasetError, match=re.escape(str(pkl)) + ".*timestamp is not"):
+        load_dataset(pkl)
+    info["data_list"][0]["timestamp"] = 1532402927.647951
+    info["data_list"][0]["images"]["CAM_FRONT"]["timestamp"] = stamp
+    pkl.write_bytes(pickle.dumps(info))
+    with pytest.raises(DatasetError, match=re.escape(str(pkl)) + ".*CAM_FRONT timestamp is not"):
+        load_dataset(pkl)
+
+
+@pytest.mark.parametrize(
+    "blob",
+    [
+        b"\x80\x04}(K\x01e.",  # APPENDS on a dict: AttributeError
+        b"\x80\x04c_codecs\nencode\n\x8c\x01x\x8c\x05bogus\x86R.",  # LookupError
+        b"\x80\x04\x8e\xff\xff\xff\xff\xff\xff\xff\x7f.",  # BINBYTES8 too long: OverflowError
+    ],
+)
+def test_a_corrupt_info_file_is_one_dataset_error(tmp_path: Path, blob: bytes) -> None:
+    pkl = tmp_path / "corrupt.pkl"
+    pkl.write_bytes(blob)
+    with pytest.raises(DatasetError, match=re.escape(str(pkl)) + ": not a readable mmdetection3d"):
+        load_info(pkl)

@@ -368,6 +368,8 @@ def test_point_cloud2_problems_name_the_message():
     msg.data = msg.data[:-1]
     with pytest.raises(DatasetError, match="m4: cloud data is 47 B, expected 2 rows x 24 B"):
         decode_point_cloud2(msg, "m4")
+    with pytest.raises(DatasetError, match="m5: field 'x' has a negative offset -4"):
+        decode_point_cloud2(_cloud_msg([("x", -4, 7, 1), *ok[1:]], rec, 1, 0, False), "m5")
 
 
 def _image_msg(pixels: np.ndarray, encoding: str, pad: int = 0, big: bool = False):
@@ -419,6 +421,9 @@ def test_image_problems_name_the_message():
         image_to_bgr(msg, "m2")
     with pytest.raises(DatasetError, match="m3: cannot decode the compressed image"):
         compressed_to_bgr(SimpleNamespace(format="jpeg", data=np.arange(50, dtype=np.uint8)), "m3")
+    odd = _image_msg(np.zeros((2, 3, 2), np.uint8), "uyvy")  # 4:2:2 needs an even width
+    with pytest.raises(DatasetError, match="m4: cannot convert the 3x2 image"):
+        image_to_bgr(odd, "m4")
 
 
 def test_compressed_jpeg_decodes_like_opencv():
@@ -477,3 +482,27 @@ def test_masks_from_pixels():
     assert masks_from_pixels(np.zeros((2, 2), np.uint8), None, "m") == {}
     with pytest.raises(DatasetError, match="single-channel"):
         masks_from_pixels(np.zeros((2, 2, 3), np.uint8), (1,), "m")
+
+
+def test_corruption_inside_a_bag_names_the_file(bags, tmp_path):
+    # the storage libraries raise their own errors on a bag that opens but is corrupt inside:
+    # apsw's (not sqlite3's) for sqlite3 bags, UnicodeDecodeError for a mangled mcap name
+    folder = tmp_path / "corrupt_sqlite3"
+    shutil.copytree(bags["sqlite3"], folder)
+    (db3,) = folder.glob("*.db3")
+    blob = bytearray(db3.read_bytes())
+    page = int.from_bytes(blob[16:18], "big")  # SQLite header: the page size
+    middle = len(blob) // page // 2 * page  # a page of message data: the bag still opens
+    blob[middle : middle + 16] = b"\xff" * 16  # its b-tree page header
+    db3.write_bytes(bytes(blob))
+    with _raises_naming(folder, "not a readable ROS bag"):
+        read_rosbag(folder, _options("sqlite3"))
+    (mcap,) = bags["mcap"].glob("*.mcap")
+    renamed = tmp_path / "renamed.mcap"
+    renamed.write_bytes(mcap.read_bytes().replace(MASK_TOPIC.encode(), b"\xff" + b"x" * 11))
+    with _raises_naming(renamed, "not a readable ROS bag"):
+        read_rosbag(renamed)
+    headless = tmp_path / "headless.mcap"
+    headless.write_bytes(mcap.read_bytes().replace(b"Header header", b"Header xeader"))
+    with _raises_naming(headless, "PointCloud2 message has no header stamp"):
+        read_rosbag(headless, _options("mcap"))

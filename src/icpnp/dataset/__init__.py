@@ -6,12 +6,14 @@ by asking each reader whether it recognises the path.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
+from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
 from icpnp.dataset.kitti import (
     looks_like_kitti_object,
@@ -36,6 +38,21 @@ class Reader:
     description: str
 
 
+def _read_calibanything(path: Path, options: ReadOptions) -> Dataset:
+    """A CalibAnything frame; ``options.camera`` replaces the K and D of its calib.txt."""
+    dataset = read_calibanything(path)
+    if options.camera is None:
+        return dataset
+    camera = read_camera_info(options.camera)
+    frame = dataset.frames[0]
+    if frame.image is not None and frame.image.shape[:2] != (camera.height, camera.width):
+        raise DatasetError(
+            f"{frame.sources.get('image', path)}: image is {frame.image.shape[1]}x"
+            f"{frame.image.shape[0]} but {options.camera} says {camera.width}x{camera.height}"
+        )
+    return dataclasses.replace(dataset, camera=camera)
+
+
 READERS: dict[str, Reader] = {
     "folder": Reader(
         "folder",
@@ -46,7 +63,7 @@ READERS: dict[str, Reader] = {
     "calibanything": Reader(
         "calibanything",
         looks_like_calibanything,
-        lambda p, o: read_calibanything(p),
+        _read_calibanything,
         "one CalibAnything frame folder: calib.txt (K, D, T) + calib.pcd + calib.jpg|png + masks/",
     ),
     "rosbag": Reader(
@@ -93,7 +110,8 @@ def load_dataset(
         format: one of :data:`READERS`; detected from the path when None.
         options: reader options (topics, mask sources, camera override); defaults when None.
             The mask sources (``masks``, ``boxes``) apply to every reader's frames
-            (:func:`icpnp.dataset.masks.apply_mask_sources`).
+            (:func:`icpnp.dataset.masks.apply_mask_sources`), then ``max_frames`` keeps evenly
+            spaced frames (readers of long recordings apply it before decoding too).
     Raises:
         DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
     """
@@ -106,17 +124,26 @@ def load_dataset(
             raise DatasetError(
                 f"unknown dataset format {format!r}; choose one of {', '.join(READERS)}"
             )
-        return apply_mask_sources(READERS[format].read(p, opts), opts)
+        return _finish(READERS[format].read(p, opts), opts)
     for reader in READERS.values():
         if reader.detect(p):
-            return apply_mask_sources(reader.read(p, opts), opts)
+            return _finish(reader.read(p, opts), opts)
     if p.is_dir() and any((p / n).exists() for n in ("camera.yaml", "lidar", "masks")):
         # an incomplete icpnp layout: let the reader name what is missing
-        return apply_mask_sources(read_folder(p, opts), opts)
+        return _finish(read_folder(p, opts), opts)
     raise DatasetError(
         f"{p}: not a recognised dataset (the icpnp layout needs camera.yaml and lidar/ and "
         "masks/ folders)"
     )
+
+
+def _finish(dataset: Dataset, options: ReadOptions) -> Dataset:
+    """The mask sources applied, then at most ``max_frames`` evenly spaced frames kept."""
+    dataset = apply_mask_sources(dataset, options)
+    keep = options.keep(len(dataset.frames))
+    if len(keep) == len(dataset.frames):
+        return dataset
+    return dataclasses.replace(dataset, frames=[dataset.frames[i] for i in keep])
 
 
 __all__ = [

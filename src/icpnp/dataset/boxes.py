@@ -171,14 +171,18 @@ def read_boxes(path: str | os.PathLike[str]) -> dict[str, list[Box]]:
     Returns:
         frame stem -> its boxes (in file order).
     Raises:
-        DatasetError: missing or malformed file (named, with the line or entry).
+        DatasetError: missing or malformed file (named, with the line or entry), or a box file
+            without any box.
     """
     p = Path(path)
     if p.is_dir():
         return read_label_2_folder(p)
     if not p.is_file():
         raise DatasetError(f"{p}: no such box file or label_2 folder")
-    return read_boxes_json(p) if p.suffix.lower() == ".json" else read_boxes_text(p)
+    boxes = read_boxes_json(p) if p.suffix.lower() == ".json" else read_boxes_text(p)
+    if not any(boxes.values()):
+        raise DatasetError(f"{p}: the box file holds no box")
+    return boxes
 
 
 def box_pixels(box: Box, width: int, height: int) -> tuple[int, int, int, int]:

@@ -267,10 +267,11 @@ def _object_files(root: Path, index: int) -> tuple[dict[str, Path], ...]:
             _files(root / "calib", (".txt",)),
             labels,
         )
+    flat = _flat_stems(root)  # once: per .txt file it made reading a big folder quadratic
     return (
         _files(root, (".bin",)),
         _files(root, IMAGE_SUFFIXES),
-        {s: p for s, p in _files(root, (".txt",)).items() if s in _flat_stems(root)},
+        {s: p for s, p in _files(root, (".txt",)).items() if s in flat},
         {},
     )
 

@@ -16,8 +16,8 @@ Sources (``icpnp calibrate`` flags ``--masks``, ``--mask-id``, ``--boxes``):
 When a source is given it replaces the masks the reader found: every frame's masks become the
 union of the sources' masks for its stem (one name in two sources is an error). Frames left
 without a mask are dropped, with one summary log line; no frame with a mask at all is an error, so
-is a mask or box for a stem the dataset has no frame of, an empty mask, or a mask whose size is
-not the camera's.
+is a mask folder without a mask image, a mask or box for a stem the dataset has no frame of, an
+empty mask, or a mask whose size is not the camera's.
 """
 
 from __future__ import annotations
@@ -141,6 +141,7 @@ def _mask_entries(folder: Path) -> dict[str, list[tuple[str, Path]]]:
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such mask folder")
     out: dict[str, list[tuple[str, Path]]] = {}
+    others: list[str] = []
     for p in sorted(folder.iterdir()):
         if p.name.startswith("."):
             continue
@@ -154,11 +155,18 @@ def _mask_entries(folder: Path) -> dict[str, list[tuple[str, Path]]]:
         elif p.is_file() and p.suffix.lower() in MASK_SUFFIXES:
             entries = [(SINGLE_OBJECT, p)]
         else:
+            others.append(p.name)
             continue
         stem = p.name if p.is_dir() else p.stem
         if stem in out:
             raise DatasetError(f"{p}: a second mask entry for frame '{stem}'")
         out[stem] = entries
+    if not any(out.values()):
+        seen = f" (it holds {', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
+        raise DatasetError(
+            f"{folder}: no mask image <stem>.png or <stem>/<name>.png in the mask folder"
+            f"{seen if others else ''}; images are {' '.join(MASK_SUFFIXES)}"
+        )
     return out
 
 

@@ -16,7 +16,9 @@ values (x y z intensity, then ring for nuScenes' ``.pcd.bin``).
 The camera is ``ReadOptions.kitti_camera`` read as a camera key of the file (``CAM_BACK``,
 ``CAM3``), ``image_0K`` meaning ``CAMK``; the default picks ``CAM_FRONT`` (nuScenes) or ``CAM2``
 (KITTI). Frame stems are the chosen camera's image file stems. Paths in the file are looked up
-beside the ``.pkl`` (as given, then by file name). All samples must share the calibration.
+beside the ``.pkl`` (as given, then by file name). Only the samples a mask source (``--masks``,
+``--boxes``) covers are read (all without one), at most ``max_frames`` of them, evenly spaced;
+they must share the calibration (checked before any scan is read).
 
 The file is unpickled with a restricted unpickler that builds only plain containers and numpy
 scalars/arrays (no mmdetection3d import, no arbitrary code): only read files you trust anyway.
@@ -39,6 +41,7 @@ from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.kitti import read_image
 from icpnp.dataset.kitti_calib import split_projection
+from icpnp.dataset.masks import select_frames
 from icpnp.dataset.pointcloud import PointCloud
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
@@ -82,8 +85,9 @@ def load_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             info = _InfoUnpickler(fh).load()
     except FileNotFoundError as err:
         raise DatasetError(f"{p}: no such file") from err
-    except (OSError, pickle.UnpicklingError, EOFError, ValueError, TypeError) as err:
-        raise DatasetError(f"{p}: not a readable mmdetection3d info file ({err})") from err
+    except Exception as err:  # a corrupt pickle raises assorted errors; no code of it runs
+        why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"{p}: not a readable mmdetection3d info file ({why})") from err
     if not isinstance(info, dict) or not isinstance(info.get("data_list"), list):
         raise DatasetError(f"{p}: not an mmdetection3d info file (no 'data_list' list)")
     if not info["data_list"]:
@@ -180,7 +184,18 @@ def _sample_calibration(
     return camera, orthonormalize_T(T_cam_rect @ lidar2cam)
 
 
-def _frame(pkl: Path, sample: dict[str, Any], cam_name: str) -> tuple[Frame, dict[str, Any]]:
+def _seconds_ns(pkl: Path, value: object, what: str) -> int:
+    """A timestamp of the info file (float seconds) as nanoseconds."""
+    try:
+        seconds = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{pkl}: {what} is not a number of seconds: {value!r}") from err
+    if not np.isfinite(seconds):
+        raise DatasetError(f"{pkl}: {what} is not finite: {value!r}")
+    return seconds_to_ns(seconds)
+
+
+def _frame(pkl: Path, sample: dict[str, Any], cam_name: str, image_path: Path) -> Frame:
     cam = sample["images"][cam_name]
     lidar = sample.get("lidar_points")
     if not isinstance(lidar, dict):
@@ -193,16 +208,16 @@ def _frame(pkl: Path, sample: dict[str, Any], cam_name: str) -> tuple[Frame, dic
     cloud = read_float_records(scan_path, n_values)
     if len(cloud) == 0:
         raise DatasetError(f"{scan_path}: the scan has no valid point")
-    image_path = _file(pkl, cam.get("img_path"), f"{cam_name} img_path")
     stamp = sample.get("timestamp")
+    stamp_ns = None if stamp is None else _seconds_ns(pkl, stamp, "timestamp")
     frame = Frame(
-        image_path.name.split(".")[0],
+        _stem(image_path),
         cloud,
-        timestamp_ns=None if stamp is None else seconds_to_ns(stamp),
+        timestamp_ns=stamp_ns,
         sources={"lidar": scan_path, "image": image_path, "calib": pkl},
     )
-    if stamp is not None and cam.get("timestamp") is not None:
-        offset_ms = 1e3 * (float(cam["timestamp"]) - float(stamp))
+    if stamp_ns is not None and cam.get("timestamp") is not None:
+        offset_ms = (_seconds_ns(pkl, cam["timestamp"], f"{cam_name} timestamp") - stamp_ns) / 1e6
         if abs(offset_ms) > 1.0:
             log.warning(
                 "%s: the %s image is %.1f ms %s the lidar sweep (not compensated)",
@@ -211,7 +226,29 @@ def _frame(pkl: Path, sample: dict[str, Any], cam_name: str) -> tuple[Frame, dic
                 abs(offset_ms),
                 "before" if offset_ms < 0 else "after",
             )
-    return frame, cam
+    return frame
+
+
+def _stem(image_path: Path) -> str:
+    return image_path.name.split(".")[0]
+
+
+def _samples(
+    pkl: Path, samples: list[Any], opts: ReadOptions
+) -> list[tuple[dict[str, Any], str, Path]]:
+    """(sample, camera key, image file) of the samples to read: those a mask source covers (all
+    without one), then at most ``max_frames`` of them; no scan is read yet."""
+    out = []
+    for k, sample in enumerate(samples):
+        if not isinstance(sample, dict) or not isinstance(sample.get("images"), dict):
+            raise DatasetError(f"{pkl}: data_list[{k}] has no 'images' dict")
+        cam_name = choose_camera(pkl, sample["images"], opts.kitti_camera)
+        cam = sample["images"][cam_name]
+        out.append((sample, cam_name, _file(pkl, cam.get("img_path"), f"{cam_name} img_path")))
+    stems = [_stem(image_path) for _, _, image_path in out]
+    wanted = set(select_frames(stems, opts))
+    out = [entry for entry, stem in zip(out, stems, strict=True) if stem in wanted]
+    return [out[i] for i in opts.keep(len(out))]
 
 
 def read_mmdet3d(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
@@ -219,27 +256,34 @@ def read_mmdet3d(path: str | os.PathLike[str], options: ReadOptions | None = Non
 
     Args:
         path: the ``.pkl``, or a folder holding exactly one.
-        options: ``kitti_camera`` picks the camera, ``camera`` replaces its intrinsics.
+        options: ``kitti_camera`` picks the camera, ``camera`` replaces its intrinsics; only
+            the samples the mask sources cover (all without one) are read, at most
+            ``max_frames`` of them.
     Returns:
         One frame per sample (whole scan in the lidar frame, metres; the chosen camera's BGR
         image), the camera (pinhole, no distortion: KITTI and nuScenes images are rectified)
         and its reference extrinsic T_cam_lidar (4, 4).
     Raises:
-        DatasetError: an unreadable info file, a missing scan or image, a bad matrix, an unknown
-            camera, or samples with different calibrations.
+        DatasetError: an unreadable info file, a missing scan or image, a bad matrix or
+            timestamp, an unknown camera, or samples with different calibrations.
     """
     opts = options or ReadOptions()
     pkl = _info_file(Path(path))
     if pkl is None:
         raise DatasetError(f"{path}: not an mmdetection3d info file (.pkl) nor a folder of one")
-    samples = load_info(pkl)["data_list"]
+    chosen = _samples(pkl, load_info(pkl)["data_list"], opts)
+    if not chosen:  # only when a mask source covers no stem at all
+        raise DatasetError(f"{pkl}: the mask source covers none of the info file's samples")
+    camera, T_ref = _one_calibration(pkl, chosen)
+    what = chosen[0][2].name
+    if opts.camera is not None:
+        camera, what = read_camera_info(opts.camera), str(opts.camera)
     frames = []
-    for k, sample in enumerate(samples):
-        if not isinstance(sample, dict) or not isinstance(sample.get("images"), dict):
-            raise DatasetError(f"{pkl}: data_list[{k}] has no 'images' dict")
-        cam_name = choose_camera(pkl, sample["images"], opts.kitti_camera)
-        frames.append((*_frame(pkl, sample, cam_name), cam_name))
-    return _assemble(pkl, frames, opts)
+    for sample, cam_name, image_path in chosen:
+        frame = _frame(pkl, sample, cam_name, image_path)
+        frame.image = read_image(image_path, camera.width, camera.height, what)
+        frames.append(frame)
+    return Dataset(camera, frames, pkl, T_ref)
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -251,23 +295,18 @@ def _image_size(path: Path) -> tuple[int, int]:
     return int(img.shape[1]), int(img.shape[0])
 
 
-def _assemble(
-    pkl: Path, frames: list[tuple[Frame, dict[str, Any], str]], opts: ReadOptions
-) -> Dataset:
-    first = frames[0][0]
-    width, height = _image_size(first.sources["image"])
-    camera, T_ref = _sample_calibration(pkl, frames[0][1], width, height, frames[0][2])
-    for frame, cam, name in frames[1:]:
-        cam_k, T_k = _sample_calibration(pkl, cam, width, height, name)
+def _one_calibration(
+    pkl: Path, chosen: list[tuple[dict[str, Any], str, Path]]
+) -> tuple[Camera, NDArray[np.float64]]:
+    """The camera and reference extrinsic the samples share (checked before any scan is read)."""
+    first, name, image_path = chosen[0]
+    width, height = _image_size(image_path)
+    camera, T_ref = _sample_calibration(pkl, first["images"][name], width, height, name)
+    for sample, name_k, image_k in chosen[1:]:
+        cam_k, T_k = _sample_calibration(pkl, sample["images"][name_k], width, height, name_k)
         if not (np.array_equal(camera.K, cam_k.K) and np.array_equal(T_ref, T_k)):
             raise DatasetError(
-                f"{pkl}: sample {frame.stem} has another calibration than {first.stem}; one "
-                "calibration needs one rig"
+                f"{pkl}: sample {_stem(image_k)} has another calibration than "
+                f"{_stem(image_path)}; one calibration needs one rig"
             )
-    what = first.sources["image"].name
-    if opts.camera is not None:
-        camera, what = read_camera_info(opts.camera), str(opts.camera)
-    out = [f for f, _, _ in frames]
-    for frame in out:
-        frame.image = read_image(frame.sources["image"], camera.width, camera.height, what)
-    return Dataset(camera, out, pkl, T_ref)
+    return camera, T_ref

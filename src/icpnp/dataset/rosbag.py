@@ -169,7 +169,21 @@ def _library(bag: Path) -> tuple[Any, Any, tuple[type[BaseException], ...]]:
         raise DatasetError(f"{bag}: the rosbags library does not import ({err})") from err
     # bags without embedded message definitions (ROS2 Humble sqlite3) use these
     store = Stores.ROS1_NOETIC if bag.suffix == ".bag" else Stores.ROS2_HUMBLE
-    errors = (AnyReaderError, Reader1Error, Reader2Error, OSError, sqlite3.Error, struct.error)
+    errors: tuple[type[BaseException], ...] = (
+        AnyReaderError,
+        Reader1Error,
+        Reader2Error,
+        OSError,
+        sqlite3.Error,
+        struct.error,
+        UnicodeDecodeError,  # a corrupt topic or type name
+    )
+    try:  # rosbags >= 0.11 reads sqlite3 bags with apsw, whose errors are not sqlite3's
+        import apsw
+
+        errors += (apsw.Error,)
+    except ImportError:
+        pass
     return AnyReader, get_typestore(store), errors
 
 
@@ -230,8 +244,13 @@ def _deserialize(reader: Any, raw: bytes, con: Any, bag: Path) -> Any:
         ) from err
 
 
-def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+def _stamp_ns(msg: Any, con: Any, bag: Path) -> int:
+    try:
+        return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    except (AttributeError, TypeError, ValueError) as err:  # a corrupt message definition
+        raise DatasetError(
+            f"{bag}:{con.topic}: a {con.msgtype} message has no header stamp ({err})"
+        ) from err
 
 
 def _index(reader: Any, conns: list[Any], topics: _Topics, bag: Path) -> _Index:
@@ -239,7 +258,7 @@ def _index(reader: Any, conns: list[Any], topics: _Topics, bag: Path) -> _Index:
     index = _Index({t: [] for t in topics.names()}, {t: [] for t in topics.names()})
     for con, bag_ns, raw in reader.messages(connections=conns):
         msg = _deserialize(reader, raw, con, bag)
-        index.header_ns[con.topic].append(_stamp_ns(msg))
+        index.header_ns[con.topic].append(_stamp_ns(msg, con, bag))
         index.bag_ns[con.topic].append(int(bag_ns))
         if con.topic == topics.info and index.first_info is None:
             index.first_info = msg
@@ -399,7 +418,7 @@ def _decode(
         if not slots:
             continue
         msg = _deserialize(reader, raw, con, bag)
-        where = f"{bag}:{con.topic}@{_stamp_ns(msg)}"
+        where = f"{bag}:{con.topic}@{_stamp_ns(msg, con, bag)}"
         if con.topic == topics.lidar:
             out.clouds.update(dict.fromkeys(slots, decode_point_cloud2(msg, where)))
         elif con.topic == topics.image:

@@ -85,6 +85,8 @@ def point_cloud2_dtype(msg: Any, where: str) -> np.dtype[Any]:
         if code is None:
             raise DatasetError(f"{where}: field {f.name!r} has unknown datatype {f.datatype}")
         count = max(int(f.count), 1)
+        if int(f.offset) < 0:
+            raise DatasetError(f"{where}: field {f.name!r} has a negative offset {f.offset}")
         if int(f.offset) + count * int(code[1]) > point_step:
             raise DatasetError(
                 f"{where}: field {f.name!r} at offset {f.offset} overruns point_step {point_step}"
@@ -160,11 +162,17 @@ def image_array(msg: Any, where: str) -> NDArray[Any]:
     return pixels.reshape(height, width) if channels == 1 else pixels.reshape(height, width, -1)
 
 
-def _to_bgr8(pixels: NDArray[Any], conversion: int | None) -> NDArray[np.uint8]:
+def _to_bgr8(pixels: NDArray[Any], conversion: int | None, where: str) -> NDArray[np.uint8]:
     if pixels.dtype == np.uint16:
         pixels = (pixels >> 8).astype(np.uint8)  # 16-bit grey: keep the high byte
     if conversion is not None:
-        return np.asarray(cv2.cvtColor(pixels, conversion), dtype=np.uint8)
+        try:
+            return np.asarray(cv2.cvtColor(pixels, conversion), dtype=np.uint8)
+        except cv2.error as err:  # e.g. a 4:2:2 image of odd width
+            why = str(err).strip().splitlines()[-1]
+            raise DatasetError(
+                f"{where}: cannot convert the {pixels.shape[1]}x{pixels.shape[0]} image ({why})"
+            ) from err
     if pixels.ndim == 2:
         return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
     if pixels.shape[2] == 4:
@@ -176,7 +184,7 @@ def image_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
     """A sensor_msgs/Image as an (H, W, 3) uint8 BGR image (16-bit grey: its high byte)."""
     pixels = image_array(msg, where)
     spec = _ENCODINGS.get(str(msg.encoding)) or _ENCODINGS[str(msg.encoding).lower()]
-    return _to_bgr8(pixels, spec[2])
+    return _to_bgr8(pixels, spec[2], where)
 
 
 def compressed_array(msg: Any, where: str) -> NDArray[Any]:
@@ -193,7 +201,7 @@ def compressed_array(msg: Any, where: str) -> NDArray[Any]:
 
 def compressed_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
     """A sensor_msgs/CompressedImage as an (H, W, 3) uint8 BGR image."""
-    return _to_bgr8(compressed_array(msg, where), None)
+    return _to_bgr8(compressed_array(msg, where), None, where)
 
 
 # --- masks -----------------------------------------------------------------------------------

@@ -8,6 +8,8 @@ Its lidar points are labelled from the masks through several extrinsics:
   each axis, random signs), i.e. the uncalibrated rig;
 - each method of :data:`icpnp.calibrate.METHODS`, calibrated from the raw scans (icpnp's own
   object extraction) starting at ``init``;
+- ``truth off 1 deg / 2 cm`` and ``3 deg / 5 cm``: the truth perturbed by that much per axis
+  (random signs), a calibrated rig that was bumped;
 - ``truth``: the exact extrinsic;
 
 with LDLS label diffusion (:func:`icpnp.label.diffuse_labels`) and with the plain lookup of the
@@ -49,11 +51,13 @@ import numpy as np
 from icpnp.calibrate import METHODS, calibrate
 from icpnp.dataset.types import Dataset
 from icpnp.errors import IcpnpError
-from icpnp.geometry import pose_error
+from icpnp.geometry import perturb_T_cam_lidar, pose_error
 from icpnp.label import Labelling, diffuse_labels, lookup_labels
 from icpnp.simulate import Simulation, named_scenario, simulate
 
 LABELLERS = {"ldls": diffuse_labels, "lookup": lookup_labels}
+BUMPS = ((1.0, 0.02), (3.0, 0.05))
+"""Small extrinsic errors (deg per axis, m per axis) labelled too: how sensitive labelling is."""
 
 
 def score(sim: Simulation, stem: str, labelling: Labelling) -> tuple[int, int, int]:
@@ -81,6 +85,12 @@ def extrinsics(
         except IcpnpError:  # the method gave no result: counted as failed
             T = None
         out[method] = (T, time.perf_counter() - t0)
+    # a rig that was calibrated once and then bumped: the truth off by a little, random signs
+    rng = np.random.default_rng(sim.seed)
+    for deg, m in BUMPS:
+        signs = rng.choice([-1.0, 1.0], size=6)
+        T = perturb_T_cam_lidar(sim.T_cam_lidar_true, deg * signs[:3], m * signs[3:])
+        out[f"truth off {deg:g} deg / {100 * m:g} cm"] = (T, 0.0)
     out["truth"] = (sim.T_cam_lidar_true, 0.0)
     return out
 

@@ -10,7 +10,11 @@ mask noise are drawn, and the initial guess is 45 deg off in each of roll, pitch
 - ``closest`` / ``closest-affine``: the paper's methods, started from the initial guess as in
   the paper, on the true object points;
 - ``closest@auto`` / ``closest-affine@auto``: the paper's iterations started from icpnp's
-  initial hypotheses instead (to separate their basin of convergence from their depth drift).
+  initial hypotheses instead (to separate their basin of convergence from their depth drift);
+- ``keypoints``: the paper's keypoint method (Sec. 3.2, :mod:`icpnp.keypoints`) from the initial
+  guess, on the true object points; ``keypoints@auto`` from icpnp's initial hypotheses. A method
+  that gives up (CalibrationError: e.g. no keypoint matches) counts as not converged, with
+  infinite errors, and its message is kept in the trial's ``error``.
 
 "Converged" means the result is within 5 deg and 0.25 m of the truth. Rotation errors per Euler
 axis are in the lidar frame (roll about x forward, pitch about y left, yaw about z up).
@@ -36,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from icpnp.calibrate import calibrate, solve
+from icpnp.errors import CalibrationError
 from icpnp.geometry import pose_error
 from icpnp.metrics import mean_reprojection_error_px
 from icpnp.simulate import named_scenario, simulate
@@ -48,6 +53,8 @@ METHODS = (
     "closest-affine",
     "closest@auto",
     "closest-affine@auto",
+    "keypoints",
+    "keypoints@auto",
 )
 SCENARIOS = ("paper", "spread", "spread-16-distorted")
 CONVERGED_DEG, CONVERGED_M = 5.0, 0.25
@@ -62,11 +69,15 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
     rows = []
     for method in methods:
         t0 = time.perf_counter()
-        if method == "default-raw":
-            res = calibrate(s.dataset, s.T_cam_lidar_init)
-        else:
-            name, _, start = method.partition("@")
-            res = solve(obs, s.dataset.camera, s.T_cam_lidar_init, name, start=start or None)
+        try:
+            if method == "default-raw":
+                res = calibrate(s.dataset, s.T_cam_lidar_init)
+            else:
+                name, _, start = method.partition("@")
+                res = solve(obs, s.dataset.camera, s.T_cam_lidar_init, name, start=start or None)
+        except CalibrationError as err:
+            rows.append(_failed_row(scenario, seed, method, time.perf_counter() - t0, str(err)))
+            continue
         dt = time.perf_counter() - t0
         e = pose_error(res.T_cam_lidar, s.T_cam_lidar_true)
         row = {
@@ -94,6 +105,31 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
             )
         rows.append(row)
     return rows
+
+
+def _failed_row(
+    scenario: str, seed: int, method: str, seconds: float, error: str
+) -> dict[str, Any]:
+    """A trial whose method raised CalibrationError: not converged, infinite errors."""
+    inf = float("inf")
+    return {
+        "scenario": scenario,
+        "seed": seed,
+        "method": method,
+        "seconds": seconds,
+        "translation_m": inf,
+        "translation_xyz_m": [inf] * 3,
+        "depth_error_m": inf,
+        "rotation_deg": inf,
+        "rpy_deg": [inf] * 3,
+        "pixel_error_px": inf,
+        "converged": False,
+        "solver_converged": False,
+        "quality_ok": False,
+        "sigma_rpy_deg": [float("nan")] * 3,
+        "sigma_xyz_m": [float("nan")] * 3,
+        "error": error,
+    }
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -181,7 +217,7 @@ def main() -> None:
         methods = a.methods or (
             list(METHODS)
             if sc == "paper"
-            else ["default", "default-raw", "closest", "closest-affine"]
+            else ["default", "default-raw", "closest", "closest-affine", "keypoints"]
         )
         jobs += [(sc, a.first_seed + k, methods, overrides) for k in range(a.trials)]
     t0 = time.perf_counter()

@@ -6,6 +6,8 @@ Methods:
   object-bearing hypotheses, a coarse robust stage from each, and a fine stage from the best.
 - ``closest`` / ``closest-affine``: the paper's Algorithm 1 with its Closest operators
   (see :mod:`icpnp.paper`), started from the given initial guess as in the paper.
+- ``keypoints``: the paper's Sec. 3.2, keypoint matches between the projected footprint and the
+  mask, lifted to 3D, PnP (see :mod:`icpnp.keypoints`), started from the given initial guess.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from icpnp.initialization import (
     mounting_names,
     mounting_rotation,
 )
+from icpnp.keypoints import solve_keypoints
 from icpnp.matching import MaskField
 from icpnp.objective import LMResult, SilhouetteObjective, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
@@ -46,7 +49,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-METHODS = ("default", "closest", "closest-affine")
+METHODS = ("default", "closest", "closest-affine", "keypoints")
 STARTS = ("auto", "given")
 
 
@@ -66,7 +69,7 @@ def calibrate(
         dataset: from :func:`icpnp.load_dataset` (or any reader).
         T_init: (4, 4) initial guess of T_cam_lidar; None = the mounting (default ``+x-z``:
             camera looking along lidar +x, no offset).
-        method: ``default``, ``closest`` or ``closest-affine``.
+        method: ``default``, ``closest``, ``closest-affine`` or ``keypoints``.
         start: ``auto`` (object-bearing hypotheses, the default for ``default``) or ``given``
             (start exactly from T_init, the paper's way and the default of its methods).
         mounting: mounting code (e.g. ``+x-z``, ``left``) used when T_init is None, or ``all``
@@ -298,6 +301,10 @@ def solve(
     t0 = time.perf_counter()
     if method == "default":
         T, converged, iterations, history = _solve_default(obs, camera, hypotheses, cfg.solver)
+    elif method == "keypoints":
+        T_start = min(hypotheses, key=lambda T: closest_cost(obs, camera, T))
+        T, trace = solve_keypoints(obs, camera, T_start, cfg.solver)
+        converged, iterations, history = trace.converged, trace.iterations, trace.history
     else:
         T_start = min(hypotheses, key=lambda T: closest_cost(obs, camera, T))
         T, trace = solve_closest(

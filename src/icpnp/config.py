@@ -62,8 +62,15 @@ class SolverConfig:
     ransac_reprojection_px: float = 8.0
     """RANSAC inlier threshold, pixels (pnp = ransac, and the keypoint method's PnP)."""
     keypoint_detector: str = "sift"
-    """Keypoint method (Sec. 3.2): feature detector, sift, asift (SIFT on simulated affine
-    tilts, slower) or orb. AKAZE is not in OpenCV 5's main modules."""
+    """Keypoint method (Sec. 3.2): feature detector near the answer, sift, asift (SIFT on
+    simulated affine tilts, ~10x slower) or orb. AKAZE is not in OpenCV 5's main modules."""
+    keypoint_coarse_detector: str = "asift"
+    """Detector until a step first moves the object's image by less than ``keypoint_pool_px``
+    (asift finds the footprint rotated and foreshortened far from the answer); empty: always
+    ``keypoint_detector``."""
+    keypoint_upright: bool = True
+    """Describe keypoints at orientation 0 (no rotation invariance): the corners of a silhouette
+    look alike up to their orientation, so rotation-invariant descriptors pair the wrong ones."""
     keypoint_ratio: float = 0.8
     """Lowe's ratio test: keep a match when its descriptor distance is below this fraction of
     the second best's."""
@@ -72,33 +79,28 @@ class SolverConfig:
     keypoint_blur_px: float = 1.5
     """Gaussian blur (sigma, pixels) of the footprint and the mask before detection: binary
     images have staircase outlines that would otherwise be detected as corners."""
-    keypoint_upright: bool = True
-    """Describe keypoints at orientation 0 (no rotation invariance): the corners of a silhouette
-    look alike up to their orientation, so rotation-invariant descriptors pair the wrong ones."""
     keypoint_shading: str = "none"
     """Footprint rendering: none (binary, like a mask) or depth (near cells bright)."""
-    keypoint_affine_premap: bool = False
+    keypoint_affine_premap: bool = True
     """Map the footprint onto the mask with the paper's eq. (5) before detecting keypoints."""
     keypoint_lift: str = "ray"
     """3D point of a footprint keypoint: ray (its viewing ray at the depth of the nearest
-    projected lidar point) or nearest (that lidar point)."""
-    keypoint_pairs: str = "matches"
-    """What the PnP step solves on: matches (the lifted keypoint matches themselves) or affine
-    (every object point, its projection moved by the 2D affine map the matches fit)."""
-    keypoint_pnp: str = "iterative"
-    """PnP solver of the keypoint method (see ``pnp``)."""
+    projected lidar point) or nearest (that lidar point, up to half a cell off)."""
     keypoint_ransac_px: float = 4.0
     """Inlier threshold of the 2D affine RANSAC on each observation's matches, pixels."""
     keypoint_min_inliers: int = 4
     """An observation's matches are used when at least this many fit its affine map."""
     keypoint_min_matches: int = 8
-    """Fewest PnP pairs over all observations (and PnP RANSAC inliers) for a step."""
+    """Fewest pairs over all observations (and PnP inliers) for a PnP step."""
+    keypoint_pnp: str = "iterative"
+    """PnP solver of the keypoint method (see ``pnp``). ransac re-selects its inliers every
+    iteration, which keeps the estimate jittering by a pixel or two."""
     keypoint_max_iterations: int = 30
     """Iteration limit of the keypoint method (each renders and matches every observation)."""
     keypoint_pool_px: float = 5.0
     """Once a step moves the object's image by less than this (median over its points,
     pixels), the PnP steps pool the pairs of every iteration since (a larger step empties the
-    pool): single keypoint sets jitter the estimate by a few pixels."""
+    pool): one iteration's keypoints alone jitter the estimate by a few pixels."""
     keypoint_tol_px: float = 0.3
     """The keypoint method has converged when a step moves the object's image by less than
     this (median over its points), pixels."""

@@ -244,3 +244,18 @@ def test_a_direction_the_data_do_not_constrain_is_undetermined_not_exact():
 
     u = uncertainty([], None, np.eye(4), Objective(), 2.0, "huber")  # type: ignore[arg-type]
     assert max(u.sigma_rpy_deg) > 1e3 and np.isfinite(u.sigma_rpy_deg).all()
+
+
+def test_a_paper_method_stuck_in_a_valley_is_not_at_a_minimum_and_fails():
+    """Two frames at one distance: closest-affine stops 10+ deg off where its masks still look
+    fitted; refining its result with the default objective moves it far: FAIL, named."""
+    sim = simulate(named_scenario("paper", images=False), seed=1000)
+    r = solve(truth_observations(sim), sim.dataset.camera, sim.T_cam_lidar_init, "closest-affine")
+    err = Rotation.from_matrix((invert_T(sim.T_cam_lidar_true) @ r.T_cam_lidar)[:3, :3]).magnitude()
+    assert np.degrees(err) > 5
+    assert "not-at-minimum" in _codes(r, FAIL) and r.verdict == "FAIL"
+
+
+def test_the_default_result_is_at_its_own_minimum(good):
+    _, _, r = good
+    assert "not-at-minimum" not in _codes(r)

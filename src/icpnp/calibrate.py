@@ -38,7 +38,13 @@ from icpnp.matching import MaskField
 from icpnp.objective import LMResult, SilhouetteObjective, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
 from icpnp.paper import closest_cost, solve_closest
-from icpnp.quality import bootstrap_spread, observation_report, uncertainty
+from icpnp.quality import (
+    Uncertainty,
+    bootstrap_spread,
+    error_lidar_axes,
+    observation_report,
+    uncertainty,
+)
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
 
@@ -405,6 +411,8 @@ def _assess(
         cfg.quality.covariance_inflation,
     )
     checks = result_checks(reports, unc, T, T0, converged, cfg.quality, check_deviation)
+    if method != "default":
+        checks += _minimum_check(fine, T, unc, method, cfg)
     checks += data_checks(obs, reports, camera, cfg.quality)
     reasons = [c.message for c in checks if c.level == FAIL]
     warnings = [c.message for c in checks if c.level == WARN]
@@ -423,6 +431,43 @@ def _assess(
         quality_reasons=reasons,
         checks=[c.as_dict() for c in checks],
     )
+
+
+def _minimum_check(
+    fine: SilhouetteObjective,
+    T: FloatArray,
+    unc: Uncertainty,
+    method: str,
+    cfg: CalibrationConfig,
+) -> list[Check]:
+    """The paper's methods stop where their own pairing is satisfied, which need not be where the
+    silhouettes fit (the closest drift, a keypoint valley): refine from T with the default
+    objective; a move of more than a few sigmas warns, and fails when it is also larger than
+    the weak-geometry limits (0.3 deg, 2 cm by default)."""
+    fine.set_edge_sigmas(T)
+    r = _lm(fine, T, 15, cfg.solver, cfg.solver.fine_loss)
+    e = error_lidar_axes(r.T_cam_lidar, T)
+    sd = np.r_[np.radians(unc.sigma_rpy_deg), unc.sigma_xyz_m]
+    z = np.abs(e) / np.maximum(sd, 1e-12)
+    k = int(np.argmax(z))
+    if z[k] <= cfg.quality.max_minimum_shift_sigma:
+        return []
+    axis = ("roll", "pitch", "yaw", "x", "y", "z")[k]
+    shift = np.degrees(e[k]) if k < 3 else 100 * e[k]
+    unit = "deg" if k < 3 else "cm"
+    # a shift within what the weak-geometry warning tolerates is a warning, beyond it a failure
+    big = (
+        np.degrees(np.abs(e[:3])).max() > cfg.quality.max_sigma_rotation_deg
+        or np.abs(e[3:]).max() > cfg.quality.max_sigma_translation_m
+    )
+    return [
+        Check(
+            "not-at-minimum",
+            FAIL if big else WARN,
+            f"{method} stopped away from where the silhouettes fit best: refining its result "
+            f"moves {axis} by {shift:+.2f} {unit} ({z[k]:.0f} sigma). Use --method default",
+        )
+    ]
 
 
 def with_solver(config: CalibrationConfig | None, **changes: object) -> CalibrationConfig:

@@ -155,6 +155,11 @@ class QualityConfig:
     outlier_residual_factor: float = 2.5
     """Data check: an observation whose edge residual (in units of its expected error) exceeds
     this many times the median of all observations is an outlier (named in the warning)."""
+    max_minimum_shift_sigma: float = 3.0
+    """The paper's methods (closest, closest-affine, keypoints) WARN when refining their result
+    with the default objective moves it by more than this many standard deviations on some
+    axis (they stopped where their pairing is satisfied, not where the silhouettes fit), and
+    FAIL when the move also exceeds ``max_sigma_rotation_deg`` / ``max_sigma_translation_m``."""
     bootstrap_samples: int = 20
     """Bootstrap over observations (resampled with replacement, re-solved from the estimate) that
     checks the reported uncertainty; 0 disables. Needs at least ``bootstrap_min_observations``."""

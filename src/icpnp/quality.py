@@ -208,7 +208,7 @@ def uncertainty(
     )
 
 
-def _error_lidar_axes(T: FloatArray, T_ref: FloatArray) -> FloatArray:
+def error_lidar_axes(T: FloatArray, T_ref: FloatArray) -> FloatArray:
     """(6,) small difference T vs T_ref in the covariance's axes: rotation (rad) about the lidar
     axes, then translation (m) in lidar axes (the first-order map used by :func:`uncertainty`)."""
     D = T @ invert_T(T_ref)  # left perturbation, camera axes
@@ -253,7 +253,7 @@ def bootstrap_spread(
             cfg.tol_translation_m,
             cfg.fine_loss,
         )
-        errors.append(_error_lidar_axes(r.T_cam_lidar, T))
+        errors.append(error_lidar_axes(r.T_cam_lidar, T))
     # half the central 68% range: the std of a normal, robust to the heavy tail of resamples
     # that happen to keep only a few distinct observations (measured: plain std overstates the
     # spread of repeated-noise errors 1.6-4.5x, this 0.9-1.7x; benchmarks/uncertainty.py)

@@ -63,7 +63,8 @@ def calibrate(
     method: Annotated[
         str,
         typer.Option(
-            help="default, closest or closest-affine (the paper's).", rich_help_panel="Method"
+            help="default, or the paper's closest, closest-affine, keypoints.",
+            rich_help_panel="Method",
         ),
     ] = "default",
     config: Annotated[

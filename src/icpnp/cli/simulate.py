@@ -110,7 +110,9 @@ def demo(
         Path, typer.Option("--out", "-o", help="Folder for the simulated data and the results.")
     ] = Path("icpnp-demo"),
     seed: Annotated[int, typer.Option(help="Random seed of the scene.")] = 0,
-    method: Annotated[str, typer.Option(help="default, closest or closest-affine.")] = "default",
+    method: Annotated[
+        str, typer.Option(help="default, closest, closest-affine or keypoints.")
+    ] = "default",
 ) -> None:
     """Simulate the paper's scenario and calibrate it end to end, printing the Table 2 errors
     and writing the report (OUT/result/report.html).

@@ -26,7 +26,7 @@ import numpy as np
 
 from icpnp.calibrate import calibrate, dataset_observations
 from icpnp.config import CalibrationConfig
-from icpnp.dataset.calibanything import read_calibanything
+from icpnp.dataset.readers.calibanything import read_calibanything
 from icpnp.dataset.types import Dataset
 from icpnp.geometry import perturb_T_cam_lidar, pose_error
 from icpnp.objects import extract_objects

@@ -25,9 +25,9 @@ import cv2
 import numpy as np
 
 from icpnp.dataset.files import atomic_write_bytes
-from icpnp.dataset.simulation import write_simulation
 from icpnp.pipeline import run_calibration
 from icpnp.simulate import named_scenario, simulate
+from icpnp.simulate.writer import write_simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 

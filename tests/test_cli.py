@@ -14,8 +14,8 @@ from conftest import sim
 from icpnp import __version__
 from icpnp.cli import app
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
-from icpnp.dataset.simulation import write_simulation
 from icpnp.geometry import pose_error
+from icpnp.simulate.writer import write_simulation
 
 
 @pytest.fixture(scope="module")

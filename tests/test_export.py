@@ -231,7 +231,7 @@ def test_kitti_round_trips() -> None:
 
 
 def test_kitti_files_read_with_the_projects_kitti_reader(tmp_path: Path) -> None:
-    kitti_calib = pytest.importorskip("icpnp.dataset.kitti_calib")
+    kitti_calib = pytest.importorskip("icpnp.dataset.readers.kitti_calib")
     T = CASES[0]
     paths = write_all(tmp_path, T)
     by_name = {p.name: p for p in paths}

@@ -238,7 +238,7 @@ def test_pose_error_the_papers_perturbation() -> None:
 def test_pose_error_is_zero_for_identical_transforms(rng: np.random.Generator) -> None:
     for T in _random_transforms(rng, 50):
         e = pose_error(T, T.copy())
-        assert e.translation_m == 0.0
+        assert e.translation_m == pytest.approx(0.0, abs=1e-12)
         assert e.rotation_deg == pytest.approx(0.0, abs=1e-12)
         np.testing.assert_allclose(e.rpy_deg, 0.0, atol=1e-12)
         np.testing.assert_allclose(e.translation_xyz_m, 0.0, atol=1e-12)

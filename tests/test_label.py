@@ -15,9 +15,8 @@ from typer.testing import CliRunner
 from conftest import SHARED_DATA, sim
 from icpnp.camera import Camera
 from icpnp.cli import app
-from icpnp.dataset.calibanything import read_calibanything
-from icpnp.dataset.pointcloud import read_point_cloud
-from icpnp.dataset.simulation import write_simulation
+from icpnp.dataset.clouds.pointcloud import read_point_cloud
+from icpnp.dataset.readers.calibanything import read_calibanything
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import make_T, perturb_T_cam_lidar
 from icpnp.label import (
@@ -29,6 +28,7 @@ from icpnp.label import (
     draw_labels,
     lookup_labels,
 )
+from icpnp.simulate.writer import write_simulation
 
 CALIBANYTHING_1 = SHARED_DATA / "calibanything-ours" / "1"
 
@@ -392,8 +392,8 @@ def test_real_frame_truck_and_car_are_compact_clusters(calibanything_1):
 def test_real_frame_cli_with_objects(tmp_path):
     if not CALIBANYTHING_1.is_dir():
         pytest.skip("../shared/data/calibanything-ours/1 is not present")
-    from icpnp.dataset.calibanything import read_calib_txt
     from icpnp.dataset.extrinsic import write_extrinsic
+    from icpnp.dataset.readers.calibanything import read_calib_txt
 
     write_extrinsic(tmp_path / "ref.yaml", read_calib_txt(CALIBANYTHING_1 / "calib.txt")[2])
     out = tmp_path / "out"

@@ -101,7 +101,7 @@ def test_calibrate_on_raw_scans_end_to_end():
 
 
 def test_real_calibanything_frame_vehicles_are_found(shared_data):
-    from icpnp.dataset.calibanything import read_calibanything
+    from icpnp.dataset.readers.calibanything import read_calibanything
 
     ds = read_calibanything(shared_data / "calibanything-ours" / "1", mask_names=["003", "004"])
     T_ref = ds.T_cam_lidar_reference

@@ -19,7 +19,6 @@ from typer.testing import CliRunner
 from conftest import sim
 from icpnp.config import CalibrationConfig
 from icpnp.dataset import load_dataset
-from icpnp.dataset.simulation import write_simulation
 from icpnp.errors import ConfigError
 from icpnp.pipeline import run_calibration, write_report_files
 from icpnp.report import write_report
@@ -32,6 +31,7 @@ from icpnp.report.overlay import (
     project_frame,
 )
 from icpnp.report.pictures import frame_pictures
+from icpnp.simulate.writer import write_simulation
 
 W, H = 640, 480  # the paper scenario's camera
 

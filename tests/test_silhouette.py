@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.silhouette import (
     LEFT,
     RIGHT,

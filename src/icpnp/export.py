@@ -280,8 +280,8 @@ KITTI_NOTE = (
 """The convention, in the one text field every KITTI calibration reader skips.
 
 KITTI files have no comment syntax; readers split ``key: numbers`` lines and many reject anything
-else (:func:`icpnp.dataset.kitti_calib.read_calib_file` too), but all of them pass over the text
-value of ``calib_time``, which KITTI raw's own files carry."""
+else (:func:`icpnp.dataset.readers.kitti_calib.read_calib_file` too), but all of them pass over
+the text value of ``calib_time``, which KITTI raw's own files carry."""
 
 
 def to_kitti(T_cam_lidar: Any) -> str:

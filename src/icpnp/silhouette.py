@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,5 @@
-"""Tests of icpnp.dataset.calibanything: a tiny synthetic frame folder, then the real samples.
+"""Tests of icpnp.dataset.readers.calibanything: a tiny synthetic frame folder, then the real
+samples.
 
 The real samples (../shared/data/calibanything-ours, three frames of a distorted 1920x1200 camera
 with SAM masks) are read when present and skipped when not. Beyond counts, the truck of frame 1
@@ -20,8 +21,8 @@ import numpy as np
 import pytest
 
 from icpnp.camera import Camera
-from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
-from icpnp.dataset.pointcloud import PointCloud, read_point_cloud, write_point_cloud
+from icpnp.dataset.clouds.pointcloud import PointCloud, read_point_cloud, write_point_cloud
+from icpnp.dataset.readers.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.types import Dataset
 from icpnp.errors import DatasetError
 from icpnp.geometry import R_from_rpy_deg, invert_T, is_rigid, make_T, transform_points
@@ -183,7 +184,7 @@ def test_bad_masks_name_the_file(tmp_path: Path) -> None:
         read_calibanything(root)
     assert list(read_calibanything(root, ["000"]).frames[0].masks) == ["000"]
     cv2.imwrite(str(root / "masks" / "001.png"), np.full((240, 320), 255, np.uint8))
-    with _raises_naming(root / "masks" / "001.png", "mask is 320x240 but the image is 640x480"):
+    with _raises_naming(root / "masks" / "001.png", "mask is 320x240 but calib.png says 640x480"):
         read_calibanything(root)
     (root / "masks" / "001.png").write_bytes(b"junk")
     with _raises_naming(root / "masks" / "001.png", "cannot read the mask"):

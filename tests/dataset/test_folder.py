@@ -1,4 +1,4 @@
-"""Tests of the icpnp folder layout (icpnp.dataset.folder) and of ``icpnp simulate``.
+"""Tests of the icpnp folder layout (icpnp.dataset.readers.folder) and of ``icpnp simulate``.
 
 Datasets are written with the library's own writer (by hand and from the simulator), read back
 with :func:`icpnp.dataset.load_dataset` and compared; then broken one file at a time.
@@ -19,9 +19,9 @@ from typer.testing import CliRunner
 from icpnp.camera import Camera
 from icpnp.cli import app
 from icpnp.dataset import SINGLE_OBJECT, Dataset, Frame, load_dataset, write_folder
+from icpnp.dataset.clouds.pointcloud import PointCloud, write_point_cloud
 from icpnp.dataset.extrinsic import read_extrinsic
-from icpnp.dataset.folder import looks_like_folder_layout, read_folder
-from icpnp.dataset.pointcloud import PointCloud, write_point_cloud
+from icpnp.dataset.readers.folder import looks_like_folder_layout, read_folder
 from icpnp.errors import DatasetError
 from icpnp.simulate import named_scenario, simulate
 
@@ -250,14 +250,14 @@ def test_empty_mask(data: Path) -> None:
 def test_mask_of_the_wrong_size(data: Path) -> None:
     path = data / "masks" / "b" / "bike.png"
     cv2.imwrite(str(path), np.full((H, W + 1), 255, np.uint8))
-    with _raises_naming(path, f"mask is {W + 1}x{H} but camera.yaml says {W}x{H}"):
+    with _raises_naming(path, f"mask is {W + 1}x{H} but .*camera.yaml says {W}x{H}"):
         load_dataset(data)
 
 
 def test_image_of_the_wrong_size(data: Path) -> None:
     path = data / "images" / "a.png"
     cv2.imwrite(str(path), np.zeros((H // 2, W // 2, 3), np.uint8))
-    with _raises_naming(path, f"image is {W // 2}x{H // 2} but camera.yaml says {W}x{H}"):
+    with _raises_naming(path, f"image is {W // 2}x{H // 2} but .*camera.yaml says {W}x{H}"):
         load_dataset(data)
     path.write_bytes(b"garbage")
     with _raises_naming(path, "cannot read the image"):
@@ -302,7 +302,7 @@ def test_scan_without_masks_is_skipped_with_a_warning(
     write_point_cloud(data / "lidar" / "c.pcd", _cloud(10, 0))
     (data / "masks" / "d").mkdir()
     cv2.imwrite(str(data / "masks" / "d" / "x.png"), np.full((H, W), 255, np.uint8))
-    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.folder"):
+    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.readers.folder"):
         read = load_dataset(data)
     assert [f.stem for f in read.frames] == ["a", "b"]
     messages = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -315,7 +315,7 @@ def test_empty_mask_folder_is_skipped_with_a_warning(
 ) -> None:
     write_point_cloud(data / "lidar" / "c.pcd", _cloud(10, 0))
     (data / "masks" / "c").mkdir()
-    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.folder"):
+    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.readers.folder"):
         read = load_dataset(data)
     assert [f.stem for f in read.frames] == ["a", "b"]
     assert "empty mask folder; frame 'c' skipped" in caplog.text

@@ -1,4 +1,4 @@
-"""Tests of the KITTI readers (icpnp.dataset.kitti, kitti_calib) on files written in KITTI's
+"""Tests of the KITTI readers (icpnp.dataset.readers.kitti, kitti_calib) on files written in KITTI's
 formats from a simulated scene (tests/dataset/kitti_writer.py), then broken one file at a time.
 
 The scene's camera is KITTI's image_02 of a rig with a rectifying rotation and stereo baselines,
@@ -29,8 +29,8 @@ from kitti_writer import (
 
 from icpnp.calibrate import calibrate
 from icpnp.dataset import ReadOptions, load_dataset, write_folder
-from icpnp.dataset.kitti import parse_timestamp_ns, read_kitti_object, read_kitti_raw
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.readers.kitti import parse_timestamp_ns, read_kitti_object, read_kitti_raw
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import make_T
@@ -304,7 +304,7 @@ def test_formats_command_lists_every_reader() -> None:
 
 def test_flat_folder_is_listed_a_fixed_number_of_times(tmp_path: Path, monkeypatch) -> None:
     # each .txt file used to list the folder three more times: quadratic (600 frames: 39 s)
-    import icpnp.dataset.kitti as kitti
+    import icpnp.dataset.readers.kitti as kitti
 
     listings: list[Path] = []
     real = kitti._files
@@ -342,7 +342,7 @@ def test_a_mask_folder_without_masks_is_named(tmp_path: Path) -> None:
 @pytest.mark.parametrize("cam", ["image_02", "image_03"])
 def test_reference_projects_as_the_devkit_formula(drive: Path, cam: str) -> None:
     # independent of the reader's split of P: x = P_rect_0k · R_rect_00 · [R|T]_velo_to_cam · X
-    from icpnp.dataset.kitti_calib import read_calib_file
+    from icpnp.dataset.readers.kitti_calib import read_calib_file
     from icpnp.geometry import transform_points
 
     cc = read_calib_file(drive.parent / "calib_cam_to_cam.txt")

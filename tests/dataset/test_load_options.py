@@ -16,7 +16,7 @@ import pytest
 from icpnp.camera import Camera
 from icpnp.dataset import ReadOptions, load_dataset, write_folder
 from icpnp.dataset.camera_info import write_camera_info
-from icpnp.dataset.pointcloud import PointCloud, write_point_cloud
+from icpnp.dataset.clouds.pointcloud import PointCloud, write_point_cloud
 from icpnp.errors import DatasetError
 from icpnp.simulate import named_scenario, simulate
 

@@ -1,5 +1,5 @@
-"""Tests of the mask sources (icpnp.dataset.masks) and of boxes made into masks
-(icpnp.dataset.boxes): mask folders, instance-id PNGs, 2D box files, GrabCut inside a box.
+"""Tests of the mask sources (icpnp.dataset.masks.sources) and of boxes made into masks
+(icpnp.dataset.masks.boxes): mask folders, instance-id PNGs, 2D box files, GrabCut inside a box.
 
 GrabCut is checked against exact masks: a synthetic image coloured from a simulated object's
 true mask (object and background textures close in colour, plus noise), and the simulator's own
@@ -24,9 +24,9 @@ import pytest
 
 from icpnp.camera import Camera
 from icpnp.dataset import SINGLE_OBJECT, Dataset, Frame, ReadOptions, load_dataset, write_folder
-from icpnp.dataset.boxes import Box, box_mask, read_boxes
-from icpnp.dataset.masks import apply_mask_sources
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.masks.boxes import Box, box_mask, read_boxes
+from icpnp.dataset.masks.sources import apply_mask_sources
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.simulate import Simulation, named_scenario, simulate
 
@@ -240,7 +240,7 @@ def test_mask_folder_replaces_the_readers_masks(tmp_path: Path, caplog) -> None:
     assert sorted(ds.frames[1].masks) == ["bike", "car"]
     assert ds.frames[1].sources["mask:car"] == masks / "b" / "car.png"
     # a reader that read every frame (a CalibAnything folder, a bag): the rest are dropped
-    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.masks"):
+    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.masks.sources"):
         ds = apply_mask_sources(_small_dataset(), ReadOptions(masks=masks))
     assert [f.stem for f in ds.frames] == ["a", "b"]
     dropped = [r.getMessage() for r in caplog.records if "dropped" in r.getMessage()]
@@ -254,7 +254,7 @@ def test_mask_folder_errors(tmp_path: Path) -> None:
     with _raises_naming(bad, "mask is empty"):
         load_dataset(data, options=ReadOptions(masks=masks))
     bad = _png(masks / "a.png", np.full((H, W + 1), 255, np.uint8))
-    with _raises_naming(bad, "mask is 97x72 but the camera image is 96x72"):
+    with _raises_naming(bad, "mask is 97x72 but the camera says 96x72"):
         load_dataset(data, options=ReadOptions(masks=masks))
     bad.write_bytes(b"not a png")
     with _raises_naming(bad, "cannot read the mask image"):
@@ -329,7 +329,7 @@ def test_boxes_become_masks_on_any_reader(tmp_path: Path, caplog) -> None:
             }
         )
     )
-    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.masks"):
+    with caplog.at_level(logging.WARNING, logger="icpnp.dataset.masks.sources"):
         got = load_dataset(data, options=ReadOptions(boxes=boxes))
     assert [f.stem for f in got.frames] == ["a", "b"]
     for f, want in zip(got.frames, ds.frames, strict=False):

@@ -1,6 +1,6 @@
-"""Tests of the mmdetection3d info-file reader (icpnp.dataset.mmdet3d) on info files written here
-in mmdetection3d's v1.1 layout (KITTI-like: 4x4 P2 and R0_rect folded into lidar2cam; nuScenes-
-like: 3x3 K, five values a point), and of its restricted unpickler.
+"""Tests of the mmdetection3d info-file reader (icpnp.dataset.readers.mmdet3d) on info files
+written here in mmdetection3d's v1.1 layout (KITTI-like: 4x4 P2 and R0_rect folded into
+lidar2cam; nuScenes-like: 3x3 K, five values a point), and of its restricted unpickler.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from icpnp.dataset import ReadOptions, load_dataset
-from icpnp.dataset.mmdet3d import load_info, read_mmdet3d
+from icpnp.dataset.readers.mmdet3d import load_info, read_mmdet3d
 from icpnp.errors import DatasetError
 from icpnp.geometry import R_from_rpy_deg, make_T
 

@@ -1,4 +1,4 @@
-"""Tests of icpnp.dataset.pointcloud (PCD/PLY/BIN/NPY) and icpnp.dataset.lzf."""
+"""Tests of icpnp.dataset.clouds.pointcloud (PCD/PLY/BIN/NPY) and icpnp.dataset.clouds.lzf."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icpnp.dataset import lzf
-from icpnp.dataset.pointcloud import (
+from icpnp.dataset.clouds import lzf
+from icpnp.dataset.clouds.pointcloud import (
     SUPPORTED_SUFFIXES,
     PointCloud,
     _encode_ply,
@@ -407,7 +407,7 @@ def test_non_finite_points_dropped(
     cloud.points[[2, 5, 11], [0, 1, 2]] = [np.nan, np.inf, -np.inf]
     path = tmp_path / f"scan{suffix}"
     write_point_cloud(path, cloud, pcd_data=kind or "binary")
-    with caplog.at_level(logging.INFO, logger="icpnp.dataset.pointcloud"):
+    with caplog.at_level(logging.INFO, logger="icpnp.dataset.clouds.pointcloud"):
         read = read_point_cloud(path)
     assert len(read) == 17
     keep = np.ones(20, bool)
@@ -472,7 +472,7 @@ def test_real_calibanything_scan(caplog: pytest.LogCaptureFixture) -> None:
     if root is None or not (root / "1" / "calib.pcd").is_file():
         pytest.skip("shared/data/calibanything-ours is not present")
     path = root / "1" / "calib.pcd"
-    with caplog.at_level(logging.INFO, logger="icpnp.dataset.pointcloud"):
+    with caplog.at_level(logging.INFO, logger="icpnp.dataset.clouds.pointcloud"):
         cloud = read_point_cloud(path)
     dropped = [int(m.split()[2]) for m in caplog.messages if "non-finite" in m]
     assert len(cloud) + sum(dropped) == 101_340

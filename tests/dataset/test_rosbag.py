@@ -1,4 +1,4 @@
-"""Tests of the ROS bag reader (icpnp.dataset.rosbag) and the message decoders (rosmsg).
+"""Tests of the ROS bag reader (icpnp.dataset.readers.rosbag) and the message decoders (rosmsg).
 
 A simulated scene is written as a ROS1 bag, a ROS2 sqlite3 bag and a ROS2 mcap bag with rosbags'
 own writers (tests/rosbag_writer.py), in different PointCloud2 layouts, image and mask encodings,
@@ -27,8 +27,9 @@ from icpnp.calibrate import calibrate
 from icpnp.camera import Camera
 from icpnp.dataset import READERS, ReadOptions, load_dataset, write_folder
 from icpnp.dataset.camera_info import write_camera_info
-from icpnp.dataset.rosbag import looks_like_rosbag, read_rosbag
-from icpnp.dataset.rosmsg import (
+from icpnp.dataset.images import to_uint8
+from icpnp.dataset.readers.rosbag import looks_like_rosbag, read_rosbag
+from icpnp.dataset.readers.rosmsg import (
     IMAGE_ENCODINGS,
     camera_from_info,
     compressed_to_bgr,
@@ -171,12 +172,12 @@ def test_calibrating_from_the_bag_equals_the_folder_layout(bags, scene, tmp_path
 
 
 def test_pairing_reports_offsets_and_drops_scans_without_an_image(bags, caplog):
-    with caplog.at_level(logging.INFO, logger="icpnp.dataset.rosbag"):
+    with caplog.at_level(logging.INFO, logger="icpnp.dataset.readers.rosbag"):
         ds = read_rosbag(bags["ros1"], _options("ros1"))
     assert "2 of 2 scans" in caplog.text and "offset max 2.000 ms, median 1.750 ms" in caplog.text
     assert len(ds.frames) == 2
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="icpnp.dataset.rosbag"):
+    with caplog.at_level(logging.INFO, logger="icpnp.dataset.readers.rosbag"):
         ds = read_rosbag(bags["ros1"], _options("ros1", max_offset_ms=1.8))  # frame 1 is 2 ms off
     assert [f.stem for f in ds.frames] == [f"{lidar_stamp_ns(0):019d}"]
     warned = [r for r in caplog.records if r.levelno == logging.WARNING]
@@ -405,7 +406,7 @@ def test_image_encodings_with_row_padding():
     for big in (False, True):
         msg = _image_msg(wide.astype(">u2" if big else "<u2"), "mono16", pad=4, big=big)
         assert np.array_equal(image_array(msg, "m"), wide)
-        assert np.array_equal(image_to_bgr(msg, "m")[:, :, 1], (wide >> 8).astype(np.uint8))
+        assert np.array_equal(image_to_bgr(msg, "m")[:, :, 1], to_uint8(wide))
     mosaic = np.zeros((8, 8), np.uint8)
     mosaic[0::2, 0::2] = 200  # red sites of an RGGB sensor: a red image
     assert image_to_bgr(_image_msg(mosaic, "bayer_rggb8"), "m")[3, 3].tolist() == [0, 0, 200]

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from icpnp.dataset import Dataset, ReadOptions, load_dataset
-from icpnp.dataset.kitti import read_kitti_object
-from icpnp.dataset.kitti_calib import read_calib_file
+from icpnp.dataset.readers.kitti import read_kitti_object
+from icpnp.dataset.readers.kitti_calib import read_calib_file
 from icpnp.errors import DatasetError
 from icpnp.geometry import invert_T, transform_points
 

@@ -213,8 +213,8 @@ def _write(out: Path, dataset: Any, runs: list[Any], cloud_format: str, names: l
     import cv2
     import numpy as np
 
+    from icpnp.dataset.clouds.pointcloud import PointCloud, write_point_cloud
     from icpnp.dataset.files import atomic_write_bytes
-    from icpnp.dataset.pointcloud import PointCloud, write_point_cloud
     from icpnp.errors import DatasetError
     from icpnp.label import draw_labels
 

@@ -75,9 +75,9 @@ def simulate(
     [bold]icpnp calibrate /tmp/sim/data --init /tmp/sim/init.yaml --out /tmp/res[/bold] and
     [bold]icpnp evaluate /tmp/res/extrinsic.yaml /tmp/sim/truth.yaml[/bold].
     """
-    from icpnp.dataset.simulation import write_simulation
     from icpnp.simulate import named_scenario
     from icpnp.simulate import simulate as run_sim
+    from icpnp.simulate.writer import write_simulation
 
     overrides = parse_sets(set_)
     for key, value in {
@@ -122,11 +122,11 @@ def demo(
     """
     import logging
 
-    from icpnp.dataset.simulation import write_simulation
     from icpnp.metrics import table2_metrics
     from icpnp.pipeline import run_calibration
     from icpnp.simulate import named_scenario
     from icpnp.simulate import simulate as run_sim
+    from icpnp.simulate.writer import write_simulation
 
     logging.basicConfig(level=logging.WARNING, format="icpnp: %(message)s")
     try:

@@ -12,18 +12,18 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from icpnp.dataset.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.camera_info import read_camera_info
-from icpnp.dataset.folder import looks_like_folder_layout, read_folder, write_folder
-from icpnp.dataset.kitti import (
+from icpnp.dataset.masks.sources import apply_mask_sources
+from icpnp.dataset.readers.calibanything import looks_like_calibanything, read_calibanything
+from icpnp.dataset.readers.folder import looks_like_folder_layout, read_folder, write_folder
+from icpnp.dataset.readers.kitti import (
     looks_like_kitti_object,
     looks_like_kitti_raw,
     read_kitti_object,
     read_kitti_raw,
 )
-from icpnp.dataset.masks import apply_mask_sources
-from icpnp.dataset.mmdet3d import looks_like_mmdet3d, read_mmdet3d
-from icpnp.dataset.rosbag import looks_like_rosbag, read_rosbag
+from icpnp.dataset.readers.mmdet3d import looks_like_mmdet3d, read_mmdet3d
+from icpnp.dataset.readers.rosbag import looks_like_rosbag, read_rosbag
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
@@ -110,8 +110,8 @@ def load_dataset(
         format: one of :data:`READERS`; detected from the path when None.
         options: reader options (topics, mask sources, camera override); defaults when None.
             The mask sources (``masks``, ``boxes``) apply to every reader's frames
-            (:func:`icpnp.dataset.masks.apply_mask_sources`), then ``max_frames`` keeps evenly
-            spaced frames (readers of long recordings apply it before decoding too).
+            (:func:`icpnp.dataset.masks.sources.apply_mask_sources`), then ``max_frames``
+            keeps evenly spaced frames (readers of long recordings apply it before decoding too).
     Raises:
         DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
     """

@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.errors import ConfigError
 
 SINGLE_OBJECT = "object"

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from icpnp.camera import Camera
 from icpnp.config import CalibrationConfig, ExtractionConfig
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import invert_T, make_T, transform_points
 from icpnp.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask, mounting_rotation

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
 from icpnp.errors import ConfigError
 from icpnp.geometry import R_from_rpy_deg, invert_T, make_T, perturb_T_cam_lidar

@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.images import mask_from_pixels, to_bgr, to_uint8
 from icpnp.dataset.types import SINGLE_OBJECT
 from icpnp.errors import ConfigError, DatasetError
 
@@ -163,8 +164,7 @@ def image_array(msg: Any, where: str) -> NDArray[Any]:
 
 
 def _to_bgr8(pixels: NDArray[Any], conversion: int | None, where: str) -> NDArray[np.uint8]:
-    if pixels.dtype == np.uint16:
-        pixels = (pixels >> 8).astype(np.uint8)  # 16-bit grey: keep the high byte
+    pixels = to_uint8(pixels)  # 16-bit grey: scaled, not cut to its high byte
     if conversion is not None:
         try:
             return np.asarray(cv2.cvtColor(pixels, conversion), dtype=np.uint8)
@@ -173,15 +173,11 @@ def _to_bgr8(pixels: NDArray[Any], conversion: int | None, where: str) -> NDArra
             raise DatasetError(
                 f"{where}: cannot convert the {pixels.shape[1]}x{pixels.shape[0]} image ({why})"
             ) from err
-    if pixels.ndim == 2:
-        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR), dtype=np.uint8)
-    if pixels.shape[2] == 4:
-        return np.asarray(cv2.cvtColor(pixels, cv2.COLOR_BGRA2BGR), dtype=np.uint8)
-    return np.ascontiguousarray(pixels, dtype=np.uint8)
+    return to_bgr(pixels)
 
 
 def image_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
-    """A sensor_msgs/Image as an (H, W, 3) uint8 BGR image (16-bit grey: its high byte)."""
+    """A sensor_msgs/Image as an (H, W, 3) uint8 BGR image (16-bit grey scaled to 8 bits)."""
     pixels = image_array(msg, where)
     spec = _ENCODINGS.get(str(msg.encoding)) or _ENCODINGS[str(msg.encoding).lower()]
     return _to_bgr8(pixels, spec[2], where)
@@ -208,7 +204,7 @@ def compressed_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
 
 
 def masks_from_pixels(
-    pixels: NDArray[Any], mask_id: tuple[int, ...] | None, where: str
+    pixels: NDArray[Any], mask_id: tuple[int, ...] | None, where: str, lossy: bool = False
 ) -> dict[str, NDArray[np.bool_]]:
     """Object masks from a mask image: nonzero = the object, or one mask per instance id.
 
@@ -216,12 +212,19 @@ def masks_from_pixels(
         pixels: (H, W) (or (H, W, C), binary masks only) values of a mask image.
         mask_id: instance ids to take (object ``id<k>`` where the pixel equals k); None = binary.
         where: names the message in errors.
+        lossy: the image came JPEG-compressed: binary masks are thresholded at half range,
+            instance ids cannot be read.
     Returns:
         object name -> (H, W) bool mask; objects with no pixel in this image are left out.
     """
     if mask_id is None:
-        mask = pixels.any(axis=2) if pixels.ndim == 3 else pixels != 0
-        return {SINGLE_OBJECT: np.asarray(mask, dtype=bool)} if mask.any() else {}
+        mask = mask_from_pixels(pixels, lossy)
+        return {SINGLE_OBJECT: mask} if mask.any() else {}
+    if lossy:
+        raise DatasetError(
+            f"{where}: instance ids cannot be read from a JPEG-compressed mask (JPEG changes "
+            "ids along every outline); publish the id image as PNG or raw"
+        )
     if pixels.ndim != 2:
         raise DatasetError(f"{where}: instance ids need a single-channel mask image (mono8/16)")
     out = {f"id{k}": np.asarray(pixels == k, dtype=bool) for k in mask_id}

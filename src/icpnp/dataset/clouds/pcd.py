@@ -1,9 +1,9 @@
-"""Internal PCD codec of :mod:`icpnp.dataset.pointcloud`; not public API.
+"""Internal PCD codec of :mod:`icpnp.dataset.clouds.pointcloud`; not public API.
 
 PCL's format (v0.6 and v0.7 headers), ``DATA ascii``, ``binary`` or ``binary_compressed`` (LZF,
-see :mod:`icpnp.dataset.lzf`), any field order and scalar types. Read and write clouds with
-:func:`~icpnp.dataset.pointcloud.read_point_cloud` and
-:func:`~icpnp.dataset.pointcloud.write_point_cloud`.
+see :mod:`icpnp.dataset.clouds.lzf`), any field order and scalar types. Read and write clouds with
+:func:`~icpnp.dataset.clouds.pointcloud.read_point_cloud` and
+:func:`~icpnp.dataset.clouds.pointcloud.write_point_cloud`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.dataset import lzf
-from icpnp.dataset.cloud_codec import (
+from icpnp.dataset.clouds import lzf
+from icpnp.dataset.clouds.codec import (
     _Columns,
     _format_ascii,
     _header_lines,
@@ -28,11 +28,11 @@ from icpnp.dataset.cloud_codec import (
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:
-    from icpnp.dataset.pointcloud import PointCloud
+    from icpnp.dataset.clouds.pointcloud import PointCloud
 
 # Log under the public module's name, as before this codec was split out of it, so logging
-# configuration and filters on ``icpnp.dataset.pointcloud`` still cover PCD messages.
-logger = logging.getLogger("icpnp.dataset.pointcloud")
+# configuration and filters on ``icpnp.dataset.clouds.pointcloud`` still cover PCD messages.
+logger = logging.getLogger("icpnp.dataset.clouds.pointcloud")
 
 _PCD_DATA_KINDS = ("ascii", "binary", "binary_compressed")
 _PCD_KEYS = frozenset(

@@ -18,7 +18,7 @@ import numpy as np
 
 from icpnp.dataset.extrinsic import write_extrinsic
 from icpnp.dataset.files import atomic_write_bytes
-from icpnp.dataset.folder import write_folder
+from icpnp.dataset.readers.folder import write_folder
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:

@@ -4,7 +4,8 @@
 (case-insensitive):
 
 * ``.pcd``: PCL's format (v0.6 and v0.7 headers), ``DATA ascii``, ``binary`` or
-  ``binary_compressed`` (LZF, see :mod:`icpnp.dataset.lzf`), any field order and scalar types.
+  ``binary_compressed`` (LZF, see :mod:`icpnp.dataset.clouds.lzf`), any field order and scalar
+  types.
 * ``.ply``: the ``vertex`` element of ascii, binary little- or big-endian files.
 * ``.bin``: KITTI velodyne scans, float32 records ``x y z intensity``.
 * ``.npy``: a float array (N, >=3) or a structured array with fields ``x y z ...``.
@@ -15,8 +16,8 @@ store x y z as float32 (lidar precision) except ``.npy``, which is lossless, and
 target file atomically. Every problem with a file raises :class:`~icpnp.errors.DatasetError`
 naming the file.
 
-The PCD and PLY codecs live in the internal modules :mod:`icpnp.dataset.pcd` and
-:mod:`icpnp.dataset.ply`, the helpers they share in :mod:`icpnp.dataset.cloud_codec`.
+The PCD and PLY codecs live in the internal modules :mod:`icpnp.dataset.clouds.pcd` and
+:mod:`icpnp.dataset.clouds.ply`, the helpers they share in :mod:`icpnp.dataset.clouds.codec`.
 """
 
 from __future__ import annotations
@@ -33,11 +34,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.dataset.cloud_codec import _Columns, _pack_records
-from icpnp.dataset.pcd import _PCD_DATA_KINDS, _encode_pcd, _read_pcd
+from icpnp.dataset.clouds.codec import _Columns, _pack_records
+from icpnp.dataset.clouds.pcd import _PCD_DATA_KINDS, _encode_pcd, _read_pcd
 
 # _encode_ply is also imported from here by the tests; keep it importable from this module.
-from icpnp.dataset.ply import _encode_ply, _read_ply
+from icpnp.dataset.clouds.ply import _encode_ply, _read_ply
 from icpnp.errors import DatasetError
 
 __all__ = ["SUPPORTED_SUFFIXES", "PointCloud", "read_point_cloud", "write_point_cloud"]

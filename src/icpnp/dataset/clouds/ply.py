@@ -1,8 +1,8 @@
-"""Internal PLY codec of :mod:`icpnp.dataset.pointcloud`; not public API.
+"""Internal PLY codec of :mod:`icpnp.dataset.clouds.pointcloud`; not public API.
 
 Reads the ``vertex`` element of ascii, binary little- or big-endian files and writes that element
-alone. Read and write clouds with :func:`~icpnp.dataset.pointcloud.read_point_cloud` and
-:func:`~icpnp.dataset.pointcloud.write_point_cloud`.
+alone. Read and write clouds with :func:`~icpnp.dataset.clouds.pointcloud.read_point_cloud` and
+:func:`~icpnp.dataset.clouds.pointcloud.write_point_cloud`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from icpnp.dataset.cloud_codec import (
+from icpnp.dataset.clouds.codec import (
     _Columns,
     _format_ascii,
     _header_lines,
@@ -23,7 +23,7 @@ from icpnp.dataset.cloud_codec import (
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:
-    from icpnp.dataset.pointcloud import PointCloud
+    from icpnp.dataset.clouds.pointcloud import PointCloud
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",

@@ -25,21 +25,22 @@ from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info, write_camera_info
+from icpnp.dataset.clouds.pointcloud import PointCloud, read_point_cloud, write_point_cloud
 from icpnp.dataset.files import atomic_write_bytes
-from icpnp.dataset.masks import (
+from icpnp.dataset.images import IMAGE_SUFFIXES, by_stem, read_image
+from icpnp.dataset.masks.sources import (
     check_ids_seen,
     check_mask_ids,
-    read_mask_file,
+    mask_entries,
+    read_entry_masks,
     select_frames,
 )
-from icpnp.dataset.pointcloud import PointCloud, read_point_cloud, write_point_cloud
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
 log = logging.getLogger(__name__)
 
 CLOUD_SUFFIXES = (".pcd", ".ply", ".bin", ".npy")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 def looks_like_folder_layout(path: Path) -> bool:
@@ -47,72 +48,10 @@ def looks_like_folder_layout(path: Path) -> bool:
     return path.is_dir() and (path / "camera.yaml").is_file() and (path / "lidar").is_dir()
 
 
-def _by_stem(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
-    found: dict[str, Path] = {}
-    if not folder.is_dir():
-        return found
-    for p in sorted(folder.iterdir()):
-        if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith("."):
-            if p.stem in found:
-                raise DatasetError(
-                    f"{p}: two files for frame '{p.stem}' ({found[p.stem].name}, {p.name})"
-                )
-            found[p.stem] = p
-    return found
-
-
-def read_mask(path: Path, camera: Camera) -> NDArray[np.bool_]:
-    """A binary mask PNG: nonzero (in any channel) = object. Checks size and emptiness."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the mask image (missing, corrupt or not an image)")
-    if img.ndim == 3 and img.shape[2] == 4 and not img[:, :, :3].any():
-        mask = img[:, :, 3] != 0  # an alpha-only mask
-    else:
-        mask = img[:, :, :3].any(axis=2) if img.ndim == 3 else img != 0
-    if mask.shape != (camera.height, camera.width):
-        raise DatasetError(
-            f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but camera.yaml says "
-            f"{camera.width}x{camera.height}"
-        )
-    if not mask.any():
-        raise DatasetError(
-            f"{path}: mask is empty (no nonzero pixel); remove it or fix the segmentation"
-        )
-    return np.asarray(mask, dtype=bool)
-
-
-def read_image(path: Path, camera: Camera) -> NDArray[np.uint8]:
-    """A colour image (BGR uint8) of the camera's size."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
-    if img.shape[:2] != (camera.height, camera.width):
-        raise DatasetError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]} but camera.yaml says "
-            f"{camera.width}x{camera.height}"
-        )
-    return np.asarray(img, dtype=np.uint8)
-
-
 def _masks_of(
-    root: Path, stem: str, camera: Camera, mask_id: tuple[int, ...] | None = None
+    entries: list[tuple[str, Path]], camera: Camera, source: str, mask_id: tuple[int, ...] | None
 ) -> tuple[dict[str, NDArray[np.bool_]], dict[str, Path]]:
-    # the same (case-insensitive) suffix match that found the frame's masks in read_folder
-    single = _by_stem(root / "masks", IMAGE_SUFFIXES).get(stem)
-    folder = root / "masks" / stem
-    if single is not None and folder.is_dir():
-        raise DatasetError(f"{folder}: both {single.name} and a folder of masks for frame '{stem}'")
-    files = {SINGLE_OBJECT: single} if single is not None else _by_stem(folder, IMAGE_SUFFIXES)
-    masks, sources = {}, {}
-    for name, p in files.items():
-        if mask_id is None:
-            found = {name: read_mask(p, camera)}
-        else:  # instance-id PNGs: one object id<k> per requested id present in the file
-            found = read_mask_file(p, camera.width, camera.height, mask_id, name)
-        masks.update(found)
-        sources.update({f"mask:{key}": p for key in found})
-    return masks, sources
+    return read_entry_masks(entries, camera.width, camera.height, mask_id, source)
 
 
 def _object_clouds_of(root: Path, stem: str, names: list[str] | None) -> dict[str, PointCloud]:
@@ -122,8 +61,8 @@ def _object_clouds_of(root: Path, stem: str, names: list[str] | None) -> dict[st
     if not base.is_dir():
         return {}
     out: dict[str, PointCloud] = {}
-    single = _by_stem(base, CLOUD_SUFFIXES).get(stem)
-    per_name = _by_stem(base / stem, CLOUD_SUFFIXES)
+    single = by_stem(base, CLOUD_SUFFIXES).get(stem)
+    per_name = by_stem(base / stem, CLOUD_SUFFIXES)
     if single is not None:
         per_name = {SINGLE_OBJECT: single, **per_name}
     for name, p in per_name.items():
@@ -133,11 +72,8 @@ def _object_clouds_of(root: Path, stem: str, names: list[str] | None) -> dict[st
     return out
 
 
-def _own_mask_stems(root: Path, scans: dict[str, Path]) -> list[str]:
+def _own_mask_stems(root: Path, scans: dict[str, Path], mask_stems: set[str]) -> list[str]:
     """Stems with both a scan and masks/ entries (the others are logged and skipped)."""
-    mask_stems = set(_by_stem(root / "masks", IMAGE_SUFFIXES))
-    if (root / "masks").is_dir():
-        mask_stems |= {p.name for p in (root / "masks").iterdir() if p.is_dir()}
     for stem in sorted(set(scans) - mask_stems):
         log.warning("%s: no mask for this scan; frame '%s' skipped", scans[stem], stem)
     for stem in sorted(mask_stems - set(scans)):
@@ -156,17 +92,25 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
     opts = options or ReadOptions()
     if not root.is_dir():
         raise DatasetError(f"{root}: no such folder")
-    camera = read_camera_info(opts.camera or root / "camera.yaml")
+    camera_file = Path(opts.camera or root / "camera.yaml")
+    camera = read_camera_info(camera_file)
     if not (root / "lidar").is_dir():
         raise DatasetError(f"{root / 'lidar'}: missing folder of lidar scans")
-    scans = _by_stem(root / "lidar", CLOUD_SUFFIXES)
-    images = _by_stem(root / "images", IMAGE_SUFFIXES)
+    scans = by_stem(root / "lidar", CLOUD_SUFFIXES)
+    images = by_stem(root / "images", IMAGE_SUFFIXES)
     own = opts.masks is None and opts.boxes is None
     if own and opts.mask_id is not None:
         check_mask_ids(opts.mask_id)
+    entries = mask_entries(root / "masks", required=False) if own else {}
+    stems = (
+        _own_mask_stems(root, scans, set(entries)) if own else select_frames(sorted(scans), opts)
+    )
     frames, seen = [], set()
-    for stem in _own_mask_stems(root, scans) if own else select_frames(sorted(scans), opts):
-        masks, sources = _masks_of(root, stem, camera, opts.mask_id) if own else ({}, {})
+    size = (camera.width, camera.height)
+    for stem in stems:
+        masks, sources = (
+            _masks_of(entries[stem], camera, str(camera_file), opts.mask_id) if own else ({}, {})
+        )
         seen |= set(masks)
         if own and not masks:
             what = "none of the requested instance ids" if opts.mask_id else "empty mask folder"
@@ -175,7 +119,7 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
         cloud = read_point_cloud(scans[stem])
         if len(cloud) == 0:
             raise DatasetError(f"{scans[stem]}: the scan has no valid point")
-        image = read_image(images[stem], camera) if stem in images else None
+        image = read_image(images[stem], size, str(camera_file)) if stem in images else None
         sources["lidar"] = scans[stem]
         if stem in images:
             sources["image"] = images[stem]

@@ -2,7 +2,7 @@
 
 Accepted paths: a ROS1 ``.bag`` file, a ROS2 bag folder (``metadata.yaml`` with ``.db3`` or
 ``.mcap`` files) or a lone ``.db3`` / ``.mcap`` file. Needs the ``[ros]`` extra
-(``pip install "icpnp[ros]"``); messages are decoded by :mod:`icpnp.dataset.rosmsg`.
+(``pip install "icpnp[ros]"``); messages are decoded by :mod:`icpnp.dataset.readers.rosmsg`.
 
 Topics: a sensor_msgs/PointCloud2 topic (``lidar_topic``), an Image or CompressedImage topic
 (``image_topic``), a CameraInfo topic (``camera_info_topic``; not needed with ``camera``, which
@@ -43,9 +43,9 @@ from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
-from icpnp.dataset.masks import check_ids_seen, check_mask_ids
-from icpnp.dataset.pointcloud import PointCloud
-from icpnp.dataset.rosmsg import (
+from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.masks.sources import check_ids_seen, check_mask_ids
+from icpnp.dataset.readers.rosmsg import (
     camera_from_info,
     compressed_array,
     compressed_to_bgr,
@@ -428,7 +428,9 @@ def _decode(
         else:
             pixels = compressed_array(msg, where) if _compressed(con) else image_array(msg, where)
             _check_size(pixels.shape, camera, where, "mask")
-            out.masks.update(dict.fromkeys(slots, masks_from_pixels(pixels, opts.mask_id, where)))
+            lossy = _compressed(con) and "png" not in str(msg.format).lower()
+            masks = masks_from_pixels(pixels, opts.mask_id, where, lossy)
+            out.masks.update(dict.fromkeys(slots, masks))
         remaining -= 1
         if remaining == 0:
             break

@@ -1,5 +1,5 @@
 """KITTI readers: raw drives and the object benchmark (calibration files in
-:mod:`icpnp.dataset.kitti_calib`).
+:mod:`icpnp.dataset.readers.kitti_calib`).
 
 KITTI raw drive (``--format kitti-raw``)::
 
@@ -27,7 +27,7 @@ calibration needs one rig: frames whose calibrations differ are an error
 (``velodyne/<stem>.bin`` or ``calib/<stem>.txt`` as the path reads that one frame; mask and box
 sources select frames too, and frames that share a calib read together). Without ``--masks`` or
 ``--boxes``, the masks are made from ``label_2`` (image_2 only) by GrabCut inside each 2D box
-(:mod:`icpnp.dataset.boxes`), objects named ``<Type>-<k>``.
+(:mod:`icpnp.dataset.masks.boxes`), objects named ``<Type>-<k>``.
 
 Both readers read only the frames a given mask source (``--masks``, ``--boxes``) covers (a drive
 has hundreds of scans), at most ``ReadOptions.max_frames`` of them (evenly spaced), and expose
@@ -43,15 +43,15 @@ import re
 from datetime import datetime
 from pathlib import Path
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.dataset.boxes import read_label_2_file
 from icpnp.dataset.camera_info import read_camera_info
-from icpnp.dataset.kitti_calib import object_calibration, raw_calibration, split_projection
-from icpnp.dataset.masks import masks_from_boxes, select_frames
-from icpnp.dataset.pointcloud import read_point_cloud
+from icpnp.dataset.clouds.pointcloud import read_point_cloud
+from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.masks.boxes import read_label_2_file
+from icpnp.dataset.masks.sources import masks_from_boxes, select_frames
+from icpnp.dataset.readers.kitti_calib import object_calibration, raw_calibration, split_projection
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import orthonormalize_T
@@ -83,19 +83,6 @@ def _files(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
         for p in sorted(folder.iterdir())
         if p.is_file() and p.suffix.lower() in suffixes and not p.name.startswith(".")
     }
-
-
-def read_image(path: Path, width: int, height: int, what: str) -> NDArray[np.uint8]:
-    """A BGR uint8 image (grey images converted) of ``width`` x ``height`` (``what`` names the
-    source of the size in the error)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
-    if img.shape[:2] != (height, width):
-        raise DatasetError(
-            f"{path}: image is {img.shape[1]}x{img.shape[0]} but {what} says {width}x{height}"
-        )
-    return np.asarray(img, dtype=np.uint8)
 
 
 def read_scan(path: Path) -> Frame:
@@ -220,7 +207,7 @@ def read_kitti_raw(path: str | os.PathLike[str], options: ReadOptions | None = N
     frames = []
     for stem in _pick(sorted(set(images) & set(scans)), opts):
         frame = read_scan(scans[stem])
-        frame.image = read_image(images[stem], camera.width, camera.height, what)
+        frame.image = read_image(images[stem], (camera.width, camera.height), what)
         frame.sources.update(image=images[stem], calib=cc)
         frame.timestamp_ns = _stamp_of(stem, stamp_file, stamps)
         frames.append(frame)
@@ -321,7 +308,7 @@ def read_kitti_object(path: str | os.PathLike[str], options: ReadOptions | None 
             f"image_{index} image and a calib"
         )
     P, T_rest = _one_rig(stems, calibs, index)
-    h, w = _image_size(images[stems[0]])
+    w, h = image_size_of(images[stems[0]])
     camera, T_cam_rect = split_projection(P, w, h, calibs[stems[0]], f"image_{index}")
     what = f"the first image {images[stems[0]].name}"
     if opts.camera is not None:
@@ -330,7 +317,7 @@ def read_kitti_object(path: str | os.PathLike[str], options: ReadOptions | None 
     frames, skipped = [], []
     for stem in stems:
         frame = read_scan(scans[stem])
-        frame.image = read_image(images[stem], camera.width, camera.height, what)
+        frame.image = read_image(images[stem], (camera.width, camera.height), what)
         frame.sources.update(image=images[stem], calib=calibs[stem])
         if use_labels and stem in labels:
             boxes = read_label_2_file(labels[stem])
@@ -342,13 +329,6 @@ def read_kitti_object(path: str | os.PathLike[str], options: ReadOptions | None 
         log.warning("%s: %d label box(es) gave no mask: %s", root, len(skipped), "; ".join(skipped))
     T_ref = None if T_rest is None else orthonormalize_T(T_cam_rect @ T_rest)
     return Dataset(camera, frames, root, T_ref)
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
-    return int(img.shape[0]), int(img.shape[1])
 
 
 __all__ = [

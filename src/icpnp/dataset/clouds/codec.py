@@ -1,11 +1,12 @@
 """Internal helpers shared by the point cloud codecs; not public API.
 
-Used by :mod:`icpnp.dataset.pcd`, :mod:`icpnp.dataset.ply` and the KITTI ``.bin`` / ``.npy`` code
-in :mod:`icpnp.dataset.pointcloud`: splitting a text header off a file, parsing and formatting
-ASCII rows, converting a :class:`~icpnp.dataset.pointcloud.PointCloud` to columns PCD/PLY can
-store, and packing columns into records. Read and write clouds with
-:func:`~icpnp.dataset.pointcloud.read_point_cloud` and
-:func:`~icpnp.dataset.pointcloud.write_point_cloud`.
+Used by :mod:`icpnp.dataset.clouds.pcd`, :mod:`icpnp.dataset.clouds.ply` and the KITTI ``.bin`` /
+``.npy`` code in :mod:`icpnp.dataset.clouds.pointcloud`: splitting a text header off a file,
+parsing and formatting ASCII rows, converting a
+:class:`~icpnp.dataset.clouds.pointcloud.PointCloud` to columns PCD/PLY can store, and packing
+columns into records. Read and write clouds with
+:func:`~icpnp.dataset.clouds.pointcloud.read_point_cloud` and
+:func:`~icpnp.dataset.clouds.pointcloud.write_point_cloud`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from numpy.typing import NDArray
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:
-    from icpnp.dataset.pointcloud import PointCloud
+    from icpnp.dataset.clouds.pointcloud import PointCloud
 
 _Columns = dict[str, NDArray[Any]]
 

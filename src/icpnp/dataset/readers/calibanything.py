@@ -15,13 +15,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.dataset.folder import CLOUD_SUFFIXES, IMAGE_SUFFIXES
-from icpnp.dataset.pointcloud import read_point_cloud
+from icpnp.dataset.clouds.pointcloud import read_point_cloud
+from icpnp.dataset.images import IMAGE_SUFFIXES, read_image, read_mask
+from icpnp.dataset.readers.folder import CLOUD_SUFFIXES
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import is_rigid
@@ -106,28 +106,6 @@ def _only_file(folder: Path, suffixes: tuple[str, ...], what: str) -> Path:
     return found[0]
 
 
-def _read_image(path: Path) -> tuple[NDArray[np.uint8], int, int]:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
-    return np.asarray(img, dtype=np.uint8), int(img.shape[1]), int(img.shape[0])
-
-
-def _read_mask(path: Path, width: int, height: int) -> NDArray[np.bool_]:
-    """A segment mask PNG: nonzero (in any channel) = the segment; checked against the image."""
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the mask image (corrupt or not an image)")
-    mask = img.any(axis=2) if img.ndim == 3 else img != 0
-    if mask.shape != (height, width):
-        raise DatasetError(
-            f"{path}: mask is {mask.shape[1]}x{mask.shape[0]} but the image is {width}x{height}"
-        )
-    if not mask.any():
-        raise DatasetError(f"{path}: mask is empty (no nonzero pixel)")
-    return np.asarray(mask, dtype=bool)
-
-
 def _mask_files(folder: Path, mask_names: list[str] | None) -> dict[str, Path]:
     base = folder / "masks"
     files = (
@@ -171,7 +149,8 @@ def read_calibanything(
         raise DatasetError(f"{calib}: no such file (CalibAnything frames hold K, D and T there)")
     K, D, T_cam_lidar = read_calib_txt(calib)
     image_path = _only_file(root, IMAGE_SUFFIXES, "image")
-    image, width, height = _read_image(image_path)
+    image = read_image(image_path)
+    height, width = image.shape[:2]
     try:
         camera = Camera(width, height, K, "plumb_bob", D, name=root.name)
     except ConfigError as err:
@@ -183,7 +162,7 @@ def read_calibanything(
     sources = {"lidar": scan_path, "image": image_path, "calib": calib}
     masks = {}
     for name, p in _mask_files(root, mask_names).items():
-        masks[name] = _read_mask(p, width, height)
+        masks[name] = read_mask(p, width, height, source=image_path.name)
         sources[f"mask:{name}"] = p
     frame = Frame(root.name, cloud, masks, image, {}, None, sources)
     return Dataset(camera, [frame], root, T_cam_lidar)

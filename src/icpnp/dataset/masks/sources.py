@@ -10,8 +10,8 @@ Sources (``icpnp calibrate`` flags ``--masks``, ``--mask-id``, ``--boxes``):
   object ``id<k>`` (``<name>-id<k>`` for ``<stem>/<name>.png``). An id missing from a frame is
   normal (the object is out of view there); an id found in no frame at all is an error. The icpnp
   folder layout's own ``masks/`` read them the same way (:func:`read_mask_file`).
-* 2D boxes (:attr:`ReadOptions.boxes`, formats in :mod:`icpnp.dataset.boxes`), each turned into a
-  mask by GrabCut inside the box on the frame's image.
+* 2D boxes (:attr:`ReadOptions.boxes`, formats in :mod:`icpnp.dataset.masks.boxes`), each turned
+  into a mask by GrabCut inside the box on the frame's image.
 
 When a source is given it replaces the masks the reader found: every frame's masks become the
 union of the sources' masks for its stem (one name in two sources is an error). Frames left
@@ -26,72 +26,21 @@ import dataclasses
 import logging
 from pathlib import Path
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.dataset.boxes import Box, box_mask, read_boxes
+from icpnp.dataset.images import IMAGE_SUFFIXES, read_instance_ids, read_mask
+from icpnp.dataset.masks.boxes import Box, box_mask, read_boxes
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
 
-MASK_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+MASK_SUFFIXES = IMAGE_SUFFIXES
 """Image suffixes accepted as masks (lossless PNG recommended)."""
 
 Masks = dict[str, NDArray[np.bool_]]
 Sources = dict[str, Path]
-
-
-def _imread(path: Path) -> NDArray[np.generic]:
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the mask image (missing, corrupt or not an image)")
-    return np.asarray(img)
-
-
-def _check_size(path: Path, shape: tuple[int, ...], width: int, height: int) -> None:
-    if shape[:2] != (height, width):
-        raise DatasetError(
-            f"{path}: mask is {shape[1]}x{shape[0]} but the camera image is {width}x{height}"
-        )
-
-
-def binary_mask(path: Path, width: int, height: int) -> NDArray[np.bool_]:
-    """A binary mask image: nonzero (any colour channel; alpha for alpha-only PNGs) = object.
-
-    Raises:
-        DatasetError: unreadable, not ``width`` x ``height``, or empty (the file is named).
-    """
-    img = _imread(path)
-    if img.ndim == 3 and img.shape[2] == 4 and not img[:, :, :3].any():
-        mask = img[:, :, 3] != 0  # an alpha-only mask
-    else:
-        mask = img[:, :, :3].any(axis=2) if img.ndim == 3 else img != 0
-    _check_size(path, mask.shape, width, height)
-    if not mask.any():
-        raise DatasetError(f"{path}: mask is empty (no nonzero pixel); remove it or fix it")
-    return np.asarray(mask, dtype=bool)
-
-
-def instance_ids(path: Path, width: int, height: int) -> NDArray[np.integer]:
-    """The (H, W) instance ids of an 8- or 16-bit instance-id mask image.
-
-    Raises:
-        DatasetError: unreadable, wrong size, or not one channel (nor three equal channels).
-    """
-    img = _imread(path)
-    if img.ndim == 3:
-        if not all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, img.shape[2])):
-            raise DatasetError(
-                f"{path}: an instance-id mask must be one channel (8 or 16 bit), got "
-                f"{img.shape[2]} different channels"
-            )
-        img = img[:, :, 0]
-    if img.dtype not in (np.uint8, np.uint16):
-        raise DatasetError(f"{path}: an instance-id mask must be 8 or 16 bit, got {img.dtype}")
-    _check_size(path, img.shape, width, height)
-    return np.asarray(img)
 
 
 def check_mask_ids(ids: tuple[int, ...]) -> None:
@@ -102,13 +51,18 @@ def check_mask_ids(ids: tuple[int, ...]) -> None:
 
 
 def read_mask_file(
-    path: Path, width: int, height: int, mask_id: tuple[int, ...] | None, name: str
+    path: Path,
+    width: int,
+    height: int,
+    mask_id: tuple[int, ...] | None,
+    name: str,
+    source: str = "the camera",
 ) -> Masks:
     """The masks one file gives.
 
     Args:
         path: a mask image.
-        width, height: the camera's image size, pixels.
+        width, height: the camera's image size, pixels (``source`` says where it came from).
         mask_id: instance ids to take (the file is an instance-id image), or None (binary).
         name: the object name of a binary mask; the prefix of ``id<k>`` names otherwise
             (:data:`SINGLE_OBJECT` = no prefix).
@@ -116,8 +70,8 @@ def read_mask_file(
         name -> (H, W) bool mask; with ``mask_id``, only the ids present in the file (maybe none).
     """
     if mask_id is None:
-        return {name: binary_mask(path, width, height)}
-    ids = instance_ids(path, width, height)
+        return {name: read_mask(path, width, height, source)}
+    ids = read_instance_ids(path, width, height, source)
     prefix = "" if name == SINGLE_OBJECT else f"{name}-"
     out: Masks = {}
     for k in mask_id:
@@ -136,9 +90,13 @@ def check_ids_seen(where: Path, mask_id: tuple[int, ...], names: set[str]) -> No
         )
 
 
-def _mask_entries(folder: Path) -> dict[str, list[tuple[str, Path]]]:
-    """stem -> [(object name, file)] of a mask folder."""
+def mask_entries(folder: Path, required: bool = True) -> dict[str, list[tuple[str, Path]]]:
+    """stem -> [(object name, file)] of a mask folder: ``<stem>.png`` is one object
+    (:data:`SINGLE_OBJECT`), ``<stem>/<name>.png`` several. ``required``: a missing folder or one
+    without a mask image is an error (else: no entries)."""
     if not folder.is_dir():
+        if not required:
+            return {}
         raise DatasetError(f"{folder}: no such mask folder")
     out: dict[str, list[tuple[str, Path]]] = {}
     others: list[str] = []
@@ -159,15 +117,34 @@ def _mask_entries(folder: Path) -> dict[str, list[tuple[str, Path]]]:
             continue
         stem = p.name if p.is_dir() else p.stem
         if stem in out:
-            raise DatasetError(f"{p}: a second mask entry for frame '{stem}'")
+            raise DatasetError(
+                f"{folder / stem}: both {stem}.png and a folder of masks for frame '{stem}'"
+            )
         out[stem] = entries
-    if not any(out.values()):
+    if not any(out.values()) and required:
         seen = f" (it holds {', '.join(others[:3])}{', ...' if len(others) > 3 else ''})"
         raise DatasetError(
             f"{folder}: no mask image <stem>.png or <stem>/<name>.png in the mask folder"
             f"{seen if others else ''}; images are {' '.join(MASK_SUFFIXES)}"
         )
     return out
+
+
+def read_entry_masks(
+    entries: list[tuple[str, Path]],
+    width: int,
+    height: int,
+    mask_id: tuple[int, ...] | None,
+    source: str = "the camera",
+) -> tuple[Masks, Sources]:
+    """The masks of one frame's entries (see :func:`mask_entries`) and the file of each."""
+    masks: Masks = {}
+    sources: Sources = {}
+    for name, p in entries:
+        for key, m in read_mask_file(p, width, height, mask_id, name, source).items():
+            masks[key] = m
+            sources[f"mask:{key}"] = p
+    return masks, sources
 
 
 def read_mask_folder(
@@ -177,14 +154,8 @@ def read_mask_folder(
     if mask_id is not None:
         check_mask_ids(mask_id)
     out: dict[str, tuple[Masks, Sources]] = {}
-    for stem, entries in _mask_entries(folder).items():
-        masks: Masks = {}
-        sources: Sources = {}
-        for name, p in entries:
-            for key, m in read_mask_file(p, width, height, mask_id, name).items():
-                masks[key] = m
-                sources[f"mask:{key}"] = p
-        out[stem] = (masks, sources)
+    for stem, entries in mask_entries(folder).items():
+        out[stem] = read_entry_masks(entries, width, height, mask_id)
     if mask_id is not None:
         check_ids_seen(folder, mask_id, {n for masks, _ in out.values() for n in masks})
     return out
@@ -193,7 +164,7 @@ def read_mask_folder(
 def _source_stems(options: ReadOptions) -> list[tuple[Path, set[str]]]:
     out = []
     if options.masks is not None:
-        out.append((Path(options.masks), set(_mask_entries(Path(options.masks)))))
+        out.append((Path(options.masks), set(mask_entries(Path(options.masks)))))
     if options.boxes is not None:
         out.append((Path(options.boxes), set(read_boxes(options.boxes))))
     return out

@@ -8,7 +8,7 @@ mmdetection3d (v1.1+ "info" format) describes each sample by a dict::
 
 ``cam2img`` is the camera's projection (3x3 K, or KITTI's 4x4 P2 whose last column holds the
 offset from rectified camera 0), ``lidar2cam`` the lidar -> camera transform (for KITTI with
-R0_rect folded in, to rectified camera 0). As for KITTI (:mod:`icpnp.dataset.kitti_calib`),
+R0_rect folded in, to rectified camera 0). As for KITTI (:mod:`icpnp.dataset.readers.kitti_calib`),
 ``cam2img = K [I | K^-1 p4]`` gives the pinhole K and the reference extrinsic
 ``T_cam_lidar = [I | K^-1 p4] · lidar2cam``. Scans are float32 records of ``num_pts_feats``
 values (x y z intensity, then ring for nuScenes' ``.pcd.bin``).
@@ -39,10 +39,10 @@ from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
-from icpnp.dataset.kitti import read_image
-from icpnp.dataset.kitti_calib import split_projection
-from icpnp.dataset.masks import select_frames
-from icpnp.dataset.pointcloud import PointCloud
+from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.masks.sources import select_frames
+from icpnp.dataset.readers.kitti_calib import split_projection
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 from icpnp.geometry import is_rigid, orthonormalize_T
@@ -281,18 +281,9 @@ def read_mmdet3d(path: str | os.PathLike[str], options: ReadOptions | None = Non
     frames = []
     for sample, cam_name, image_path in chosen:
         frame = _frame(pkl, sample, cam_name, image_path)
-        frame.image = read_image(image_path, camera.width, camera.height, what)
+        frame.image = read_image(image_path, (camera.width, camera.height), what)
         frames.append(frame)
     return Dataset(camera, frames, pkl, T_ref)
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: cannot read the image (missing, corrupt or not an image)")
-    return int(img.shape[1]), int(img.shape[0])
 
 
 def _one_calibration(
@@ -300,7 +291,7 @@ def _one_calibration(
 ) -> tuple[Camera, NDArray[np.float64]]:
     """The camera and reference extrinsic the samples share (checked before any scan is read)."""
     first, name, image_path = chosen[0]
-    width, height = _image_size(image_path)
+    width, height = image_size_of(image_path)
     camera, T_ref = _sample_calibration(pkl, first["images"][name], width, height, name)
     for sample, name_k, image_k in chosen[1:]:
         cam_k, T_k = _sample_calibration(pkl, sample["images"][name_k], width, height, name_k)

@@ -6,8 +6,8 @@ scenes as ``benchmarks/table2.py`` (one per seed) are calibrated by every method
 "Converged" means within 5 deg and 0.25 m of the truth; "false conv." counts the trials whose
 solver reported convergence without being within those bounds; "wrong, passed" the trials not
 within them whose result still passed its quality check (``quality_ok``: a silent wrong
-result); "gave up" counts CalibrationErrors (e.g. the keypoint method finding no matches).
-Medians are over all trials (a trial that gave up counts as infinitely wrong).
+result); "gave up" counts methods that stopped before their iteration limit (e.g. the keypoint
+method finding no matches). Medians are over all trials.
 
 Usage::
 
@@ -19,7 +19,7 @@ Usage::
 ``--keypoint-targets`` compares what the keypoint method matches the footprint with: the mask
 (``keypoints/mask``, the method's), the camera image inside the mask (``keypoints/image``) and
 the image against a depth-shaded footprint (``keypoints/image+depth``); these rows come from
-:func:`icpnp.keypoints.solve_keypoints` alone (no quality check: "wrong, passed" stays 0).
+:func:`icpnp.methods.keypoints.solve_keypoints` alone (no quality check: "wrong, passed" stays 0).
 
 Prints a Markdown table and writes every trial's numbers to JSON.
 """
@@ -36,10 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from icpnp.config import SolverConfig
-from icpnp.errors import CalibrationError
+from icpnp.config import KeypointConfig
 from icpnp.geometry import pose_error
-from icpnp.keypoints import solve_keypoints
+from icpnp.methods.keypoints import solve_keypoints
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import truth_observations
 
@@ -63,9 +62,9 @@ def jobs_for(
 
 
 TARGETS = {
-    "keypoints/mask": (False, SolverConfig()),
-    "keypoints/image": (True, SolverConfig()),
-    "keypoints/image+depth": (True, SolverConfig(keypoint_shading="depth")),
+    "keypoints/mask": (False, KeypointConfig()),
+    "keypoints/image": (True, KeypointConfig()),
+    "keypoints/image+depth": (True, KeypointConfig(shading="depth")),
 }
 
 
@@ -79,14 +78,13 @@ def target_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[
     for method, (use_images, cfg) in TARGETS.items():
         t0 = time.perf_counter()
         row: dict[str, Any] = {"scenario": scenario, "seed": seed, "method": method}
-        try:
-            T, trace = solve_keypoints(
-                obs, s.dataset.camera, s.T_cam_lidar_init, cfg, images if use_images else None
-            )
-            e = pose_error(T, s.T_cam_lidar_true)
-            rot, trans, solver_ok = e.rotation_deg, e.translation_m, trace.converged
-        except CalibrationError as err:
-            rot, trans, solver_ok, row["error"] = float("inf"), float("inf"), False, str(err)
+        trace = solve_keypoints(
+            obs, s.dataset.camera, s.T_cam_lidar_init, cfg, images if use_images else None
+        )
+        e = pose_error(trace.T_cam_lidar, s.T_cam_lidar_true)
+        rot, trans, solver_ok = e.rotation_deg, e.translation_m, trace.converged
+        if trace.gave_up:
+            row["error"] = trace.message
         ok = rot < CONVERGED_DEG and trans < CONVERGED_M
         rows.append(
             row

@@ -51,7 +51,7 @@ def load(root: Path) -> Dataset:
 def residual_ratio(ds: Dataset, T: np.ndarray) -> float:
     """Median edge residual / expected error of the vehicles' points found from T."""
     cfg = CalibrationConfig()
-    obs = dataset_observations(ds, cfg, extract_objects(ds, T, None, cfg))
+    obs = dataset_observations(ds, cfg, extract_objects(ds, T, None, cfg.extraction))
     return float(np.median([observation_report(o, ds.camera, T, 1.0).edge_rms_ratio for o in obs]))
 
 

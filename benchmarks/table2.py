@@ -11,9 +11,9 @@ mask noise are drawn, and the initial guess is 45 deg off in each of roll, pitch
   the paper, on the true object points;
 - ``closest@auto`` / ``closest-affine@auto``: the paper's iterations started from icpnp's
   initial hypotheses instead (to separate their basin of convergence from their depth drift);
-- ``keypoints``: the paper's keypoint method (Sec. 3.2, :mod:`icpnp.keypoints`) from the initial
-  guess, on the true object points; ``keypoints@auto`` from icpnp's initial hypotheses. A method
-  that gives up (CalibrationError: e.g. no keypoint matches) counts as not converged, with
+- ``keypoints``: the paper's keypoint method (Sec. 3.2, :mod:`icpnp.methods.keypoints`) from the
+  initial guess, on the true object points; ``keypoints@auto`` from icpnp's initial hypotheses. A
+  method that gives up (e.g. no keypoint matches) counts as not converged, with
   infinite errors, and its message is kept in the trial's ``error``.
 
 "Converged" means the result is within 5 deg and 0.25 m of the truth. Rotation errors per Euler
@@ -79,6 +79,10 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
             rows.append(_failed_row(scenario, seed, method, time.perf_counter() - t0, str(err)))
             continue
         dt = time.perf_counter() - t0
+        why = next((c.message for c in res.checks if c.code == "not-converged"), "")
+        if why and "no convergence in" not in why:  # the method gave up (no keypoint matches)
+            rows.append(_failed_row(scenario, seed, method, dt, why))
+            continue
         e = pose_error(res.T_cam_lidar, s.T_cam_lidar_true)
         row = {
             "scenario": scenario,
@@ -110,7 +114,7 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
 def _failed_row(
     scenario: str, seed: int, method: str, seconds: float, error: str
 ) -> dict[str, Any]:
-    """A trial whose method raised CalibrationError: not converged, infinite errors."""
+    """A trial whose method gave up or raised CalibrationError: not converged, infinite errors."""
     inf = float("inf")
     return {
         "scenario": scenario,

@@ -56,7 +56,14 @@ def trial(args: tuple[str, int, float]) -> tuple[str, list[float], list[float] |
     boot = None
     if len(obs) >= cfg.quality.bootstrap_min_observations:
         b = bootstrap_spread(
-            obs, s.dataset.camera, r.T_cam_lidar, cfg.solver, r.uncertainty, 20, seed=seed
+            obs,
+            s.dataset.camera,
+            r.T_cam_lidar,
+            cfg.objective,
+            cfg.solver,
+            r.uncertainty,
+            20,
+            seed=seed,
         )
         sd_b = np.r_[np.radians(b["sigma_rpy_deg"]), b["sigma_xyz_m"]]
         boot = (err / np.maximum(sd_b, 1e-12)).tolist() + list(b["ratio"])

@@ -174,7 +174,7 @@ def test_bad_options_are_config_errors():
 
 @pytest.mark.parametrize("pnp", ["iterative", "sqpnp", "ransac"])
 def test_the_papers_closest_with_each_pnp_solver(pnp):
-    from icpnp.calibrate import with_solver
+    from icpnp.config import CalibrationConfig, override
 
     s = sim("spread", 9, n_frames=6)
     T0 = _perturbed(s, rpy=(1.0, -1.0, 1.0), t=(0.03, -0.03, 0.03))
@@ -184,7 +184,7 @@ def test_the_papers_closest_with_each_pnp_solver(pnp):
         T0,
         "closest",
         start="given",
-        config=with_solver(None, pnp=pnp, max_iterations=15),
+        config=override(CalibrationConfig(), {"closest.pnp": pnp, "solver.max_iterations": 15}),
     )
     e0, e = pose_error(T0, s.T_cam_lidar_true), pose_error(res.T_cam_lidar, s.T_cam_lidar_true)
     assert e.rotation_deg < e0.rotation_deg

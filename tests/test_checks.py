@@ -10,12 +10,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from icpnp.calibrate import solve
-from icpnp.checks import FAIL, INFO, WARN, data_checks, result_checks, verdict_of
 from icpnp.config import CalibrationConfig, QualityConfig
 from icpnp.geometry import invert_T
 from icpnp.matching import MaskField
 from icpnp.observations import Observation
 from icpnp.quality import ObservationReport, Uncertainty
+from icpnp.quality.checks import FAIL, INFO, WARN, data_checks, result_checks, verdict_of
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import truth_observations
 
@@ -25,7 +25,7 @@ def _solve(sim, obs, **kw):
 
 
 def _codes(result, level=None):
-    return {c["code"] for c in result.checks if level is None or c["level"] == level}
+    return {c.code for c in result.checks if level is None or c.level == level}
 
 
 def _shift_mask(o: Observation, dx: int, dy: int = 0) -> Observation:
@@ -121,7 +121,7 @@ def test_a_mask_that_disagrees_with_the_lidar_shape_is_named(good):
     bad = [*obs[:3], replace(o, field=MaskField.from_mask(blob)), *obs[4:]]
     r = _solve(sim, bad)
     assert "mask-shape" in _codes(r, WARN)
-    msg = next(c["message"] for c in r.checks if c["code"] == "mask-shape")
+    msg = next(c.message for c in r.checks if c.code == "mask-shape")
     assert o.label in msg and not any(p.label in msg for p in obs if p is not o)
 
 
@@ -131,7 +131,7 @@ def test_an_outlier_frame_is_named(good):
     bad[5] = _shift_mask(obs[5], 9, 4)
     r = _solve(sim, bad)
     assert "outlier" in _codes(r, WARN)
-    msg = next(c["message"] for c in r.checks if c["code"] == "outlier")
+    msg = next(c.message for c in r.checks if c.code == "outlier")
     assert obs[5].label in msg
     assert "outlier" not in _codes(r_good)
 
@@ -172,14 +172,14 @@ def test_bootstrap_agrees_on_good_data_and_not_on_inconsistent_masks(good):
     from icpnp.quality import bootstrap_spread
 
     sim, obs, r = good
-    cam, cfg = sim.dataset.camera, CalibrationConfig().solver
-    b = bootstrap_spread(obs, cam, r.T_cam_lidar, cfg, r.uncertainty, 20)
+    cam, cfg = sim.dataset.camera, CalibrationConfig()
+    b = bootstrap_spread(obs, cam, r.T_cam_lidar, cfg.objective, cfg.solver, r.uncertainty, 20)
     assert b["samples"] == 20 and b["observations"] == len(obs)
     assert max(b["ratio"]) < 2.5, b["ratio"]
     shifts = {1: (-8, 6), 4: (8, 6), 6: (-8, 6)}
     bad = [_shift_mask(o, *shifts[i]) if i in shifts else o for i, o in enumerate(obs)]
     rb = _solve(sim, bad)
-    bb = bootstrap_spread(bad, cam, rb.T_cam_lidar, cfg, rb.uncertainty, 20)
+    bb = bootstrap_spread(bad, cam, rb.T_cam_lidar, cfg.objective, cfg.solver, rb.uncertainty, 20)
     assert max(bb["ratio"]) > 3.0 and max(bb["ratio"]) > 1.5 * max(b["ratio"]), bb["ratio"]
 
 
@@ -225,24 +225,20 @@ def test_no_or_nan_iou_and_no_edges_fail_with_a_readable_reason():
 
 def test_a_direction_the_data_do_not_constrain_is_undetermined_not_exact():
     """A rank-deficient problem must not look perfectly determined (pinv gives zero variance)."""
+    from icpnp.methods.lm import Huber
     from icpnp.quality import uncertainty
+    from icpnp.residuals import Problem, Rows
 
-    class Lin:
-        def __init__(self):
+    class Unconstrained:
+        kind, in_covariance = 0, True
+
+        def linearize(self, T, jacobian=True):
             rng = np.random.default_rng(0)
-            self.J = rng.normal(size=(50, 6))
-            self.J[:, 2] = 0.0  # nothing constrains the third direction
-            self.r = rng.normal(size=50)
-            self.kind = np.zeros(50, int)
+            J = rng.normal(size=(50, 6))
+            J[:, 2] = 0.0  # nothing constrains the third direction
+            return Rows(rng.normal(size=50), J)
 
-    class Objective:
-        def set_edge_sigmas(self, T):
-            pass
-
-        def linearize(self, T):
-            return Lin()
-
-    u = uncertainty([], None, np.eye(4), Objective(), 2.0, "huber")  # type: ignore[arg-type]
+    u = uncertainty(Problem([Unconstrained()]), np.eye(4), Huber(2.0))
     assert max(u.sigma_rpy_deg) > 1e3 and np.isfinite(u.sigma_rpy_deg).all()
 
 

@@ -9,20 +9,19 @@ import numpy as np
 import pytest
 
 from conftest import sim, truth_observations, verify_result
-from icpnp.calibrate import solve, with_solver
-from icpnp.config import CalibrationConfig, SolverConfig
-from icpnp.errors import CalibrationError, ConfigError
+from icpnp.calibrate import solve
+from icpnp.config import CalibrationConfig, KeypointConfig, override
+from icpnp.errors import ConfigError
+from icpnp.footprint import footprint_mask, render_footprint
 from icpnp.geometry import make_T, perturb_T_cam_lidar, pose_error, transform_points
-from icpnp.keypoints import (
+from icpnp.matching import MaskField
+from icpnp.methods.keypoints import (
     detect_in_roi,
     lift_keypoints,
     match_observation,
     observed_image,
-    render_footprint,
     solve_keypoints,
 )
-from icpnp.matching import MaskField
-from icpnp.quality import footprint_mask
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -48,8 +47,8 @@ def test_the_cell_footprint_covers_the_mask_at_the_truth():
         area = fp.sum() / o.mask.sum()
         assert 0.9 < area < 1.15, f"{o.label}: footprint/mask area {area:.2f}"
         ious.append(_iou(fp, o.mask))
-        # better than the ring-band rendering of the quality report (inflated by ~1/4)
-        assert ious[-1] > _iou(footprint_mask(o, cam, s.T_cam_lidar_true), o.mask) + 0.05
+        # the quality report's footprint is this rendering, cut to the image
+        assert np.array_equal(footprint_mask(o, cam, s.T_cam_lidar_true), fp)
     # far objects are sampled coarsely: their outlines are a beam gap from the cells' edges
     assert min(ious) > 0.7 and np.mean(ious) > 0.8, ious
 
@@ -70,11 +69,11 @@ def test_a_ray_lifted_keypoint_projects_back_onto_itself():
 
 def test_matches_at_the_truth_are_where_the_points_project():
     s = sim("spread", 2, n_frames=4)
-    cam, cfg = s.dataset.camera, SolverConfig()
+    cam, cfg = s.dataset.camera, KeypointConfig()
     errors = []
     for o in truth_observations(s):
-        observed = detect_in_roi(observed_image(o), cfg, cfg.keypoint_detector)
-        m = match_observation(o, cam, s.T_cam_lidar_true, cfg, cfg.keypoint_detector, observed)
+        observed = detect_in_roi(observed_image(o), cfg, cfg.detector)
+        m = match_observation(o, cam, s.T_cam_lidar_true, cfg, cfg.detector, observed)
         uv, _ = cam.project(transform_points(s.T_cam_lidar_true, m.points_lidar[m.inliers]))
         errors.append(np.linalg.norm(uv - m.uv_observed_px[m.inliers], axis=1))
     err = np.concatenate(errors)
@@ -93,7 +92,7 @@ def test_converges_from_a_moderate_error(seed):
     assert res.start["mode"] == "given"
     verify_result(res.T_cam_lidar, s.T_cam_lidar_true, 1.0, 0.04)
     assert e.rotation_deg < e0.rotation_deg / 5 and e.translation_m < e0.translation_m / 2.5
-    assert res.history[-1]["step_px"] < SolverConfig().keypoint_tol_px
+    assert res.history[-1]["step_px"] < KeypointConfig().tol_px
 
 
 def test_converges_when_no_footprint_touches_its_mask():
@@ -103,9 +102,9 @@ def test_converges_when_no_footprint_touches_its_mask():
     T0 = perturb_T_cam_lidar(s.T_cam_lidar_true, (0.0, 10.0, 15.0), (0.0, 0.1, 0.1))
     for o in obs:
         assert not (_in_image(render_footprint(o, cam, T0), o.mask.shape) & o.mask).any()
-    T, trace = solve_keypoints(obs, cam, T0, SolverConfig())
+    trace = solve_keypoints(obs, cam, T0, KeypointConfig())
     assert trace.converged, trace.message
-    verify_result(T, s.T_cam_lidar_true, 1.0, 0.04)
+    verify_result(trace.T_cam_lidar, s.T_cam_lidar_true, 1.0, 0.04)
 
 
 def test_masks_unlike_the_footprints_give_up_instead_of_a_wrong_result():
@@ -117,26 +116,23 @@ def test_masks_unlike_the_footprints_give_up_instead_of_a_wrong_result():
         cv2.circle(m, (80 + 60 * k, 400), 25, 1, -1)
         discs.append(replace(o, field=MaskField.from_mask(m.astype(bool))))
     T0 = perturb_T_cam_lidar(s.T_cam_lidar_true, (2.0, -2.0, 2.0), (0.05, -0.05, 0.05))
-    with pytest.raises(CalibrationError, match="keypoint matches"):
-        solve(discs, cam, T0, "keypoints")
+    r = solve(discs, cam, T0, "keypoints")  # a FAIL with the reason, not a bad-input error
+    assert r.verdict == "FAIL" and not r.converged
+    assert any(c.code == "not-converged" and "keypoint matches" in c.message for c in r.checks)
 
 
 def test_a_guess_that_loses_the_object_gives_up():
     s = sim("spread", 3, n_frames=2)
     R = s.T_cam_lidar_true[:3, :3]
     T_back = make_T(np.diag([-1.0, 1.0, -1.0]) @ R, s.T_cam_lidar_true[:3, 3])  # looks backwards
-    with pytest.raises(CalibrationError, match="keypoint matches"):
-        solve(truth_observations(s), s.dataset.camera, T_back, "keypoints")
+    r = solve(truth_observations(s), s.dataset.camera, T_back, "keypoints")
+    assert r.verdict == "FAIL" and "keypoint matches" in " ".join(r.quality_reasons)
 
 
 def test_keypoint_options_are_config_fields():
-    cfg = CalibrationConfig.from_dict(
-        {"solver": {"keypoint_detector": "orb", "keypoint_affine_premap": False}}
-    )
-    assert cfg.solver.keypoint_detector == "orb"
-    with pytest.raises(ConfigError, match="unknown key"):
-        CalibrationConfig.from_dict({"solver": {"keypoint_detectr": "orb"}})
-    s = sim("spread", 1, n_frames=2)
-    bad = with_solver(None, keypoint_detector="akaze", keypoint_coarse_detector="")
-    with pytest.raises(ConfigError, match="akaze"):
-        solve(truth_observations(s), s.dataset.camera, s.T_cam_lidar_true, "keypoints", config=bad)
+    cfg = CalibrationConfig.from_dict({"keypoints": {"detector": "orb", "affine_premap": False}})
+    assert cfg.keypoints.detector == "orb"
+    with pytest.raises(ConfigError, match=r"keypoints\.detectr: unknown option"):
+        CalibrationConfig.from_dict({"keypoints": {"detectr": "orb"}})
+    with pytest.raises(ConfigError, match=r"keypoints\.detector: .akaze. is not one of sift"):
+        override(CalibrationConfig(), {"keypoints.detector": "akaze"})

@@ -207,9 +207,9 @@ def test_bad_inputs_raise_typed_errors():
     bent[0, 0] = 2.0
     with pytest.raises(ConfigError, match="rigid"):
         lookup_labels(points, camera, bent, masks)
-    with pytest.raises(ConfigError, match="unknown label option"):
+    with pytest.raises(ConfigError, match="unknown option"):
         LabelConfig.from_dict({"neighbours": 3})
-    with pytest.raises(ConfigError, match="must be int"):
+    with pytest.raises(ConfigError, match="expected an integer"):
         LabelConfig.from_dict({"n_neighbors": "ten"})
     with pytest.raises(ConfigError, match="odd"):
         LabelConfig(pixel_kernel_px=4)
@@ -224,8 +224,8 @@ def test_infinite_weights_and_huge_kernels_are_config_errors():
         with pytest.raises(ConfigError, match="finite"):
             LabelConfig(**{key: float("inf")})
         with pytest.raises(ConfigError, match="finite"):
-            LabelConfig.from_dict({key: "nan"})
-    with pytest.raises(ConfigError, match="from 1 to 101"):
+            LabelConfig.from_dict({key: float("nan")})
+    with pytest.raises(ConfigError, match="must be <= 101"):
         LabelConfig(pixel_kernel_px=100001)  # once a 75 GiB allocation and a traceback
 
 
@@ -234,10 +234,11 @@ def test_set_values_in_exponent_notation_are_floats():
     assert LabelConfig.from_dict({"pixel_weight": "1e-3", "tolerance": "2"}) == LabelConfig(
         pixel_weight=0.001, tolerance=2.0
     )
-    with pytest.raises(ConfigError, match="must be float"):
+    with pytest.raises(ConfigError, match="expected a number"):
         LabelConfig.from_dict({"pixel_weight": "small"})
-    with pytest.raises(ConfigError, match="must be int"):
-        LabelConfig.from_dict({"n_neighbors": "1e1"})
+    assert LabelConfig.from_dict({"n_neighbors": "1e1"}).n_neighbors == 10
+    with pytest.raises(ConfigError, match="expected an integer"):
+        LabelConfig.from_dict({"n_neighbors": "1e-1"})
 
 
 def test_draw_labels_colours_points_and_keeps_the_image_size():
@@ -322,9 +323,9 @@ def test_cli_label_reads_a_results_folder_lookup_and_ply(simulated, tmp_path):
         (["--objects", "nope"], "no mask named nope"),
         (["--method", "magic"], "unknown --method"),
         (["--cloud-format", "las"], "unknown --cloud-format"),
-        (["--set", "sigma=2"], "unknown label option"),
+        (["--set", "sigma=2"], "--set label.sigma: unknown option"),
         (["--set", "self_weight=.inf"], "must be finite"),
-        (["--set", "pixel_kernel_px=100001"], "pixel_kernel_px must be odd, from 1 to 101"),
+        (["--set", "pixel_kernel_px=100001"], "pixel_kernel_px: must be <= 101"),
     ],
 )
 def test_cli_label_bad_options_exit_2_with_one_line(simulated, tmp_path, extra, needle):

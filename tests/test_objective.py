@@ -5,16 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from conftest import sim, truth_observations
-from icpnp.config import SolverConfig
+from icpnp.config import ObjectiveConfig
 from icpnp.geometry import left_perturb, perturb_T_cam_lidar
-from icpnp.objective import (
-    EDGE,
-    INTERIOR,
-    SilhouetteObjective,
-    chain_pose,
-    pose_jacobian,
-    robust_weights,
-)
+from icpnp.methods.lm import Cauchy, Huber
+from icpnp.residuals import EDGE, INTERIOR, SilhouetteModel, chain_pose, pose_jacobian
 
 
 def test_chain_pose_is_the_product_with_the_pose_jacobian():
@@ -25,11 +19,9 @@ def test_chain_pose_is_the_product_with_the_pose_jacobian():
 
 def test_jacobian_matches_finite_differences():
     s = sim("spread", 8, n_frames=3)
-    obj = SilhouetteObjective(
-        truth_observations(s), s.dataset.camera, SolverConfig(), coverage=True
-    )
+    model = SilhouetteModel(truth_observations(s), s.dataset.camera, ObjectiveConfig())
     T = perturb_T_cam_lidar(s.T_cam_lidar_true, [0.7, -0.4, 0.5], [0.02, -0.03, 0.01])
-    obj.set_edge_sigmas(T)
+    obj = model.problem(T, coverage=True)
     lin = obj.linearize(T)
     # the gradient is the interpolated central-difference gradient of the distance field (smooth
     # across pixels, as optimisation wants): compare with steps of about half a pixel
@@ -52,9 +44,9 @@ def test_jacobian_matches_finite_differences():
 
 def test_robust_losses():
     r = np.array([0.0, 1.0, 2.0, 4.0, -8.0])
-    w, c = robust_weights(r, 2.0, "huber")
+    w, c = Huber(2.0).weights(r)
     assert np.allclose(w, [1, 1, 1, 0.5, 0.25])
     assert np.isclose(c, 0 + 0.5 + 2 + (8 - 2) + (16 - 2))
-    w, c = robust_weights(r, 2.0, "cauchy")
+    w, c = Cauchy(2.0).weights(r)
     assert np.allclose(w, 1 / (1 + (r / 2) ** 2))
     assert w[-1] < 0.06  # a gross residual barely counts

@@ -90,7 +90,9 @@ def test_a_mask_without_a_matching_object_is_dropped_with_a_reason():
     ext = extract_objects(ds, s.T_cam_lidar_init)
     frames[2].masks["object"] = m  # restore the cached scene
     assert ("000002", "object") in ext.dropped
-    assert any("000002" in w for w in ext.warnings)
+    notes = [c for c in ext.notes if "000002" in c.message]
+    assert notes and {c.code for c in notes} == {"observation-dropped"}
+    assert all(c.level == "info" for c in ext.notes)
     assert len(ext.indices) == 3
 
 
@@ -118,3 +120,23 @@ def test_real_calibanything_frame_vehicles_are_found(shared_data):
             ok &= ds.camera.in_image(uv)
             inside = f.masks[name][np.rint(uv[ok, 1]).astype(int), np.rint(uv[ok, 0]).astype(int)]
             assert inside.mean() > 0.8, f"{name}: {inside.mean():.2f} of its points in its mask"
+
+
+def test_a_raw_scan_calibration_whose_only_notes_are_extraction_info_passes():
+    """Extraction notes (a dropped observation, points found again) are info: they never make
+    a good calibration WARN; the verdict comes from the checks alone."""
+    s = sim("spread", 2, n_frames=8, n_trees=2)
+    frames = s.dataset.frames
+    # a mask of something the lidar does not see (up in the sky): dropped, with a reason
+    ghost = np.zeros_like(frames[3].masks["object"])
+    ghost[10:40, 20:60] = True
+    frames[3].masks["ghost"] = ghost
+    try:
+        r = calibrate(s.dataset, s.T_cam_lidar_init)
+    finally:
+        del frames[3].masks["ghost"]
+    info = {c.code for c in r.checks if c.level == "info"}
+    assert "observation-dropped" in info, r.checks
+    assert r.verdict == "PASS", [c for c in r.checks if c.level != "info"]
+    assert not r.warnings and r.verdict_reasons == [] and r.notes
+    verify_result(r.T_cam_lidar, s.T_cam_lidar_true, 0.3, 0.02)

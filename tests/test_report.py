@@ -32,6 +32,7 @@ from icpnp.report.overlay import (
 )
 from icpnp.report.pictures import frame_pictures
 from icpnp.simulate.writer import write_simulation
+from icpnp.verdict import FAIL, Check
 
 W, H = 640, 480  # the paper scenario's camera
 
@@ -182,9 +183,7 @@ def test_wide_pictures_are_downscaled(run):
 def test_text_is_escaped_and_the_verdict_coloured(run, tmp_path):
     _, _, dataset, result = run
     bad = dataclasses.replace(
-        result,
-        quality_ok=False,
-        quality_reasons=["<script>alert('x')</script> & more"],
+        result, checks=[Check("x", FAIL, "<script>alert('x')</script> & more")]
     )
     paths = write_report(tmp_path, dataset, bad, inputs={"data": "<b>odd path</b>"})
     html = paths["report"].read_text()
@@ -271,10 +270,12 @@ def test_rerun_recording(run, tmp_path):
     assert expected <= entities
 
 
-def _screenshot(html: Path, png: Path, tmp: Path) -> None:
+def _screenshot(html: Path, png: Path, tmp: Path) -> list[str]:
+    """Render ``html`` in headless Chromium to ``png``; returns what the page wrote to its
+    console (messages, uncaught errors, failed loads), one line each."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
-        pytest.skip("chromium is not installed")
+        pytest.skip("chromium is not installed (.ci/run installs it)")
     cmd = [
         chromium,
         "--headless",
@@ -284,18 +285,30 @@ def _screenshot(html: Path, png: Path, tmp: Path) -> None:
         "--disable-component-update",
         "--disable-sync",
         "--no-first-run",
+        "--enable-logging=stderr",
+        "--v=0",
         f"--user-data-dir={tmp / 'chromium-profile'}",
         "--window-size=1280,1400",
         f"--screenshot={png}",
         html.resolve().as_uri(),
     ]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=120)
+    done = subprocess.run(cmd, check=True, capture_output=True, timeout=120, text=True)
+    return [line for line in done.stderr.splitlines() if ":CONSOLE" in line]
+
+
+def test_the_console_check_sees_a_page_error(tmp_path):
+    """The browser test below would miss a broken report if this capture saw nothing."""
+    page = tmp_path / "broken.html"
+    page.write_text("<html><body><p>x</p><script>undefinedFunction();</script></body></html>")
+    console = _screenshot(page, tmp_path / "broken.png", tmp_path)
+    assert any("undefinedFunction" in line for line in console), console
 
 
 def test_report_renders_in_a_browser(run, tmp_path):
     _, out, _, result = run
     png = tmp_path / "shot.png"
-    _screenshot(out / "report.html", png, tmp_path)
+    console = _screenshot(out / "report.html", png, tmp_path)
+    assert console == [], console  # no error, no message: the page is static
     img = cv2.imread(str(png))
     assert img is not None and img.shape == (1400, 1280, 3)
     assert img.std() > 20  # not blank

@@ -288,16 +288,16 @@ def test_person_behind_the_robot() -> None:
 
 
 def test_unknown_options_are_rejected() -> None:
-    with pytest.raises(ConfigError, match=r"unknown scenario option.*bogus"):
+    with pytest.raises(ConfigError, match=r"scenario\.bogus: unknown option"):
         named_scenario("paper", bogus=1)
-    with pytest.raises(ConfigError, match=r"unknown scenario option.*n_frame"):
+    with pytest.raises(ConfigError, match=r"scenario\.n_frame: unknown option"):
         scenario_config({"n_frame": 3})
-    with pytest.raises(ConfigError, match="unknown scenario option"):
+    with pytest.raises(ConfigError, match=r"scenario\.colour: unknown option"):
         ScenarioConfig().replace(colour="red")
     with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
         named_scenario("nope")
     for key, value in (("object", "tank"), ("lidar", "vlp-8"), ("camera", "gopro"), ("path", "x")):
-        with pytest.raises(ConfigError, match=f"unknown {key} '{value}'"):
+        with pytest.raises(ConfigError, match=f"scenario.{key}: '{value}' is not one of"):
             named_scenario("paper", **{key: value})
     with pytest.raises(ConfigError, match="n_frames"):
         named_scenario("paper", n_frames=0)

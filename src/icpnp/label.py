@@ -33,12 +33,10 @@ leaks less ground into objects and still mends the outline (``benchmarks/labels.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated
 
 import numpy as np
 import scipy.sparse as sp
@@ -47,6 +45,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from icpnp.camera import MIN_DEPTH_M, Camera
+from icpnp.config.loader import AT_LEAST_ONE, NON_NEGATIVE, POSITIVE, Range, Section
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import is_rigid, transform_points
 
@@ -57,71 +56,41 @@ BACKGROUND = 0
 """Label of background and unlabelled points (out of the camera's view, or in no mask)."""
 
 
-@dataclass(frozen=True)
-class LabelConfig:
-    """Parameters of the LDLS graph and diffusion (the LDLS authors' code, except the pixel
-    weight: see the module docstring)."""
+Count = Annotated[int, AT_LEAST_ONE]
+PosFloat = Annotated[float, POSITIVE]
 
-    n_neighbors: int = 10
+
+@dataclass(frozen=True)
+class LabelConfig(Section):
+    """Parameters of the LDLS graph and diffusion (the LDLS authors' code, except the pixel
+    weight: see the module docstring). Checked like every config (:mod:`icpnp.config.loader`)."""
+
+    n_neighbors: Count = 10
     """Nearest lidar points each point is joined to (3D kNN, the point itself excluded)."""
-    distance_scale_m: float = 1.0
+    distance_scale_m: PosFloat = 1.0
     """sigma of the point-to-point weight exp(-d^2 / sigma^2), metres."""
-    pixel_kernel_px: int = 5
+    pixel_kernel_px: Annotated[int, Range(ge=1, le=MAX_PIXEL_KERNEL_PX)] = 5
     """Side of the pixel box around a point's projection that the point is joined to (odd, at
     most :data:`MAX_PIXEL_KERNEL_PX`)."""
-    pixel_weight: float = 0.03
+    pixel_weight: PosFloat = 0.03
     """Weight of each point-to-pixel edge (before the row normalisation); the kNN edges weigh up
     to 1 each. Larger: labels follow the pixels more (less smoothing, settles sooner)."""
-    self_weight: float = 1.0
+    self_weight: Annotated[float, NON_NEGATIVE] = 1.0
     """Weight of a point's edge to itself (a lazy walk; LDLS's kNN includes the point)."""
-    max_iterations: int = 200
+    max_iterations: Count = 200
     """Most graph multiplications."""
-    tolerance: float = 1e-3
+    tolerance: PosFloat = 1e-3
     """Settled when no label changed and the class-normalised scores moved by less than this
     (max over points) in one multiplication, for ``patience`` multiplications in a row."""
-    patience: int = 5
+    patience: Count = 5
     """Multiplications in a row that must meet ``tolerance``."""
     outlier_removal: bool = True
     """Keep only the largest 3D-connected group of each instance's points (LDLS)."""
 
-    def __post_init__(self) -> None:
-        if self.n_neighbors < 1 or self.max_iterations < 1 or self.patience < 1:
-            raise ConfigError("n_neighbors, max_iterations and patience must be >= 1")
-        k = self.pixel_kernel_px
-        if k < 1 or k % 2 == 0 or k > MAX_PIXEL_KERNEL_PX:
-            raise ConfigError(
-                f"pixel_kernel_px must be odd, from 1 to {MAX_PIXEL_KERNEL_PX}, got {k}"
-            )
-        weights = (self.distance_scale_m, self.pixel_weight, self.tolerance, self.self_weight)
-        if not all(math.isfinite(v) for v in weights):  # inf weights make the graph NaN
-            raise ConfigError(
-                "distance_scale_m, pixel_weight, tolerance and self_weight must be finite"
-            )
-        if not (self.distance_scale_m > 0 and self.pixel_weight > 0 and self.tolerance > 0):
-            raise ConfigError("distance_scale_m, pixel_weight and tolerance must be > 0")
-        if self.self_weight < 0:
-            raise ConfigError("self_weight must be >= 0")
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> LabelConfig:
-        """A config from a mapping; unknown keys and values of the wrong type are ConfigErrors."""
-        defaults = cls()
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(names))
-        if unknown:
-            raise ConfigError(
-                f"unknown label option(s): {', '.join(unknown)} (known: {', '.join(names)})"
-            )
-        typed: dict[str, Any] = {}
-        for key, value in values.items():
-            kind = type(getattr(defaults, key))
-            if kind is float and isinstance(value, str):
-                value = _float_or_text(value)  # YAML 1.1 reads "1e-3" (no dot) as text
-            ok = isinstance(value, kind) or (kind is float and isinstance(value, int))
-            if not ok or (kind is not bool and isinstance(value, bool)):
-                raise ConfigError(f"label option {key} must be {kind.__name__}, got {value!r}")
-            typed[key] = kind(value)
-        return cls(**typed)
+    def problems(self) -> list[str]:
+        if self.pixel_kernel_px % 2 == 0:
+            return [f"pixel_kernel_px: must be odd, got {self.pixel_kernel_px}"]
+        return []
 
 
 @dataclass
@@ -387,14 +356,6 @@ def remove_outliers(
 
 
 # ----------------------------------------------------------------------------- helpers
-
-
-def _float_or_text(text: str) -> float | str:
-    """``text`` as a float when it spells one (``1e-3``, ``2``), else unchanged."""
-    try:
-        return float(text)
-    except ValueError:
-        return text
 
 
 def _check_inputs(

@@ -31,27 +31,14 @@ import yaml
 
 from icpnp import __version__
 from icpnp.calibrate import calibrate
-from icpnp.config import CalibrationConfig
+from icpnp.config import CalibrationConfig, load_config, override
 from icpnp.dataset import ReadOptions, load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
-from icpnp.dataset.files import atomic_write_text, read_yaml
+from icpnp.dataset.files import atomic_write_text
 from icpnp.dataset.types import Dataset
-from icpnp.errors import ConfigError
 from icpnp.result import CalibrationResult
 
 log = logging.getLogger(__name__)
-
-
-def load_config(path: str | os.PathLike[str] | None) -> CalibrationConfig:
-    """A configuration YAML (sections solver, quality); unknown keys are errors."""
-    if path is None:
-        return CalibrationConfig()
-    p = Path(path)
-    doc = read_yaml(p) or {}
-    try:
-        return CalibrationConfig.from_dict(doc)
-    except ConfigError as err:
-        raise ConfigError(f"{p}: {err}") from err
 
 
 def _json_default(o: Any) -> Any:
@@ -89,6 +76,7 @@ def run_calibration(
     mounting: str | None = None,
     start: str | None = None,
     config_path: str | os.PathLike[str] | None = None,
+    config_changes: dict[str, Any] | None = None,
     dataset_format: str | None = None,
     read_options: ReadOptions | None = None,
     report: bool = True,
@@ -98,6 +86,8 @@ def run_calibration(
     """Read, calibrate and write (the ``icpnp calibrate`` command).
 
     ``progress`` is called with a short text as each stage starts (see :func:`calibrate`).
+    ``config_changes``: values changed after reading ``config_path``, by dotted key
+    (``{"objective.fine_loss": "huber"}``), checked like the file.
 
     ``report``: also write ``report.html`` and ``pictures/``; ``rerun``: also write
     ``recording.rrd`` (needs ``pip install "icpnp[viz]"``, checked before anything is read).
@@ -108,6 +98,8 @@ def run_calibration(
         require_rerun()
     t0 = time.perf_counter()
     config = load_config(config_path)
+    if config_changes:
+        config = override(config, config_changes)
     T_init = read_extrinsic(init) if init is not None else None
     say = progress or (lambda stage: None)
     say(f"reading {data}")

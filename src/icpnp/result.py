@@ -9,29 +9,35 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.geometry import quat_xyzw_from_T
-from icpnp.quality import ObservationReport, Uncertainty
+from icpnp.quality.covariance import Uncertainty
+from icpnp.quality.reports import ObservationReport
+from icpnp.verdict import FAIL, INFO, WARN, Check, Verdict, verdict_of
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass
 class CalibrationResult:
-    """A calibration and its diagnostics.
+    """A calibration and its diagnostics. Every consumer (CLI, extrinsic.yaml, report.json,
+    report.html, batch tables) reads this one object; its verdict comes from ``checks`` only.
 
     Attributes:
         T_cam_lidar: (4, 4) the estimate: p_cam = T_cam_lidar @ p_lidar.
-        method: the method that produced it (default, closest, closest-affine).
+        method: the method that produced it (see :data:`icpnp.methods.METHODS`).
         converged: the final solve stopped because the estimate stopped moving.
         iterations: iterations of the final solve.
         history: one record per iteration of the final solve (``cost`` and, for the paper's
             methods, ``cost_px``: the mean distance of the projected points to the mask).
         observations: per (frame, object) residuals under the estimate.
-        uncertainty: standard deviations and correlations (see :class:`~icpnp.quality.Uncertainty`).
+        uncertainty: standard deviations and correlations (see
+            :class:`~icpnp.quality.covariance.Uncertainty`).
         T_init: (4, 4) the initial guess the run started from (user's, or the mounting).
         start: how the start was chosen ("given", or "auto" with the number of hypotheses).
-        warnings: plain-language problems found in the data or the result.
-        quality_ok: False when the result failed its own quality check (see ``quality_reasons``).
+        checks: every finding about the data, the extraction and the result
+            (:class:`~icpnp.verdict.Check`); the verdict is theirs.
         timings_s: seconds per stage.
+        extraction: summary of the object extraction (when the points came from whole scans).
+        object_indices: (frame, object) -> indices of the object's points in the frame's scan.
     """
 
     T_cam_lidar: FloatArray
@@ -43,28 +49,43 @@ class CalibrationResult:
     uncertainty: Uncertainty
     T_init: FloatArray
     start: dict[str, Any]
-    warnings: list[str] = field(default_factory=list)
-    quality_ok: bool = True
-    quality_reasons: list[str] = field(default_factory=list)
+    checks: list[Check] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
-    checks: list[dict[str, Any]] = field(default_factory=list)
-    """Every check that fired (:class:`icpnp.checks.Check` as dicts: code, level, message)."""
     extraction: dict[str, Any] = field(default_factory=dict)
-    """Summary of the object extraction (when the points came from whole scans)."""
     object_indices: dict[tuple[str, str], NDArray[np.int64]] = field(default_factory=dict)
-    """(frame, object) -> indices of the object's points in the frame's scan (extraction only)."""
+
+    def _messages(self, level: str) -> list[str]:
+        return [c.message for c in self.checks if c.level == level]
 
     @property
-    def verdict(self) -> str:
+    def verdict(self) -> Verdict:
         """``PASS`` (use it), ``WARN`` (usable, read the warnings) or ``FAIL`` (do not use it)."""
-        if not self.quality_ok:
-            return "FAIL"
-        return "WARN" if self.warnings else "PASS"
+        return verdict_of(self.checks)
+
+    @property
+    def quality_ok(self) -> bool:
+        """No check failed."""
+        return self.verdict != "FAIL"
+
+    @property
+    def quality_reasons(self) -> list[str]:
+        """The messages of the failed checks."""
+        return self._messages(FAIL)
+
+    @property
+    def warnings(self) -> list[str]:
+        """The messages of the warnings."""
+        return self._messages(WARN)
+
+    @property
+    def notes(self) -> list[str]:
+        """The messages of the info checks (they do not change the verdict)."""
+        return self._messages(INFO)
 
     @property
     def verdict_reasons(self) -> list[str]:
         """Why the verdict is not PASS: the failed checks, then the warnings."""
-        return list(self.quality_reasons) + list(self.warnings)
+        return self.quality_reasons + self.warnings
 
     @property
     def mean_iou(self) -> float:
@@ -78,10 +99,10 @@ class CalibrationResult:
             "converged": self.converged,
             "verdict": self.verdict,
             "verdict_reasons": self.verdict_reasons,
+            "checks": [c.code for c in self.checks if c.level != INFO],
             "mean_iou": round(self.mean_iou, 4),
             "sigma_rpy_deg": [round(v, 4) for v in u.sigma_rpy_deg],
             "sigma_xyz_m": [round(v, 5) for v in u.sigma_xyz_m],
-            "warnings": list(self.warnings),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -99,10 +120,11 @@ class CalibrationResult:
             "uncertainty": self.uncertainty.as_dict(),
             "T_init": self.T_init.tolist(),
             "start": self.start,
-            "warnings": self.warnings,
             "verdict": self.verdict,
+            "verdict_reasons": self.verdict_reasons,
+            "checks": [c.as_dict() for c in self.checks],
+            "warnings": self.warnings,
             "quality": {"ok": self.quality_ok, "reasons": self.quality_reasons},
-            "checks": self.checks,
             "timings_s": self.timings_s,
             "extraction": self.extraction,
         }

@@ -348,8 +348,8 @@ def test_cli_simulate_writes_data_truth_and_init(tmp_path: Path) -> None:
     ("args", "problem"),
     [
         (["simulate", "nope"], "unknown scenario 'nope'"),
-        (["simulate", "paper", "--lidar", "vlp-8"], "unknown lidar 'vlp-8'"),
-        (["simulate", "paper", "--set", "bogus=1"], "unknown scenario option"),
+        (["simulate", "paper", "--lidar", "vlp-8"], "scenario.lidar: 'vlp-8' is not one of"),
+        (["simulate", "paper", "--set", "bogus=1"], "scenario.bogus: unknown option"),
     ],
 )
 def test_cli_simulate_bad_input_exits_2(tmp_path: Path, args: list[str], problem: str) -> None:

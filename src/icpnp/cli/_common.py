@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import re
 import time
 from collections.abc import Callable, Iterator
@@ -141,18 +143,68 @@ MaxFramesOpt = Annotated[
 ]
 
 
-def read_options(
-    camera: Path | None = None,
-    masks: Path | None = None,
-    boxes: Path | None = None,
-    mask_id: list[int] | None = None,
-    lidar_topic: str | None = None,
-    image_topic: str | None = None,
-    camera_info_topic: str | None = None,
-    mask_topic: str | None = None,
-    max_offset_ms: float = 5.0,
-    kitti_camera: str = "image_02",
-    max_frames: int | None = None,
+INPUT_OPTIONS: tuple[tuple[str, Any, Any], ...] = (
+    ("format_", FormatOpt, None),
+    ("camera", CameraOpt, None),
+    ("masks", MasksOpt, None),
+    ("boxes", BoxesOpt, None),
+    ("mask_id", MaskIdOpt, None),
+    ("lidar_topic", LidarTopicOpt, None),
+    ("image_topic", ImageTopicOpt, None),
+    ("camera_info_topic", CameraInfoTopicOpt, None),
+    ("mask_topic", MaskTopicOpt, None),
+    ("max_offset_ms", MaxOffsetOpt, 5.0),
+    ("kitti_camera", KittiCameraOpt, "image_02"),
+    ("max_frames", MaxFramesOpt, None),
+)
+"""The options of every command that reads a dataset: (parameter, Typer annotation, default)."""
+
+
+def input_options(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Give a command the shared input options (:data:`INPUT_OPTIONS`, help panel "Input").
+
+    The command declares ``dataset_format: str | None`` and ``read_options: ReadOptions``
+    parameters instead of the twelve flags; Typer sees the flags (the wrapper's signature), the
+    command gets them parsed into those two values.
+    """
+    sig = inspect.signature(func, eval_str=True)
+    own = [p for p in sig.parameters.values() if p.name not in ("dataset_format", "read_options")]
+    extra = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=tp)
+        for name, tp, default in INPUT_OPTIONS
+    ]
+    own = [
+        p.replace(kind=inspect.Parameter.KEYWORD_ONLY)
+        if p.kind == inspect.Parameter.POSITIONAL_OR_KEYWORD and p.default is not p.empty
+        else p
+        for p in own
+    ]
+
+    @functools.wraps(func)
+    def command(*args: Any, **kwargs: Any) -> Any:
+        values = {name: kwargs.pop(name, default) for name, _, default in INPUT_OPTIONS}
+        fmt = values.pop("format_")
+        return func(*args, dataset_format=fmt, read_options=_read_options(**values), **kwargs)
+
+    command.__signature__ = sig.replace(parameters=own + extra)  # type: ignore[attr-defined]
+    command.__annotations__ = {p.name: p.annotation for p in own + extra} | {
+        "return": sig.return_annotation
+    }
+    return command
+
+
+def _read_options(
+    camera: Path | None,
+    masks: Path | None,
+    boxes: Path | None,
+    mask_id: list[int] | None,
+    lidar_topic: str | None,
+    image_topic: str | None,
+    camera_info_topic: str | None,
+    mask_topic: str | None,
+    max_offset_ms: float,
+    kitti_camera: str,
+    max_frames: int | None,
 ) -> Any:
     """The :class:`~icpnp.dataset.types.ReadOptions` of the shared input flags."""
     from icpnp.dataset.types import ReadOptions

@@ -9,27 +9,17 @@ from typing import Annotated, Any
 import typer
 
 from icpnp.cli._common import (
-    BoxesOpt,
-    CameraInfoTopicOpt,
-    CameraOpt,
-    FormatOpt,
-    ImageTopicOpt,
-    KittiCameraOpt,
-    LidarTopicOpt,
-    MaskIdOpt,
-    MasksOpt,
-    MaskTopicOpt,
-    MaxFramesOpt,
-    MaxOffsetOpt,
     app,
     fail,
+    input_options,
+    parse_sets,
     progress_display,
-    read_options,
 )
 from icpnp.errors import IcpnpError
 
 
 @app.command()
+@input_options
 def calibrate(
     data: Annotated[
         Path,
@@ -70,21 +60,24 @@ def calibrate(
     config: Annotated[
         Path | None,
         typer.Option(
-            help="Configuration YAML (sections solver, quality).", rich_help_panel="Method"
+            help=(
+                "Configuration YAML: any of the sections solver, start, objective, default, "
+                "closest, keypoints, quality, extraction (a run's config.yaml lists them all)."
+            ),
+            rich_help_panel="Method",
         ),
     ] = None,
-    format_: FormatOpt = None,
-    camera: CameraOpt = None,
-    masks: MasksOpt = None,
-    boxes: BoxesOpt = None,
-    mask_id: MaskIdOpt = None,
-    lidar_topic: LidarTopicOpt = None,
-    image_topic: ImageTopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    mask_topic: MaskTopicOpt = None,
-    max_offset_ms: MaxOffsetOpt = 5.0,
-    kitti_camera: KittiCameraOpt = "image_02",
-    max_frames: MaxFramesOpt = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="SECTION.KEY=VALUE",
+            help="Change one configuration value (repeatable), e.g. objective.fine_loss=huber.",
+            rich_help_panel="Method",
+        ),
+    ] = None,
+    dataset_format: str | None = None,
+    read_options: Any = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
     json_: Annotated[
         bool, typer.Option("--json", help="Print the result summary as JSON.")
@@ -94,7 +87,9 @@ def calibrate(
     ] = False,
     rerun: Annotated[
         bool,
-        typer.Option("--rerun", help='Also write OUTDIR/recording.rrd (pip install "icpnp[viz]").'),
+        typer.Option(
+            "--rerun", help='Also write OUTDIR/recording.rrd (pip install "icpnp\\[viz]").'
+        ),
     ] = False,
 ) -> None:
     """Calibrate T_cam_lidar (p_cam = T_cam_lidar p_lidar) from object masks and lidar scans.
@@ -118,20 +113,9 @@ def calibrate(
                 mounting=mounting,
                 start=start,
                 config_path=config,
-                dataset_format=format_,
-                read_options=read_options(
-                    camera,
-                    masks,
-                    boxes,
-                    mask_id,
-                    lidar_topic,
-                    image_topic,
-                    camera_info_topic,
-                    mask_topic,
-                    max_offset_ms,
-                    kitti_camera,
-                    max_frames,
-                ),
+                config_changes=parse_sets(set_),
+                dataset_format=dataset_format,
+                read_options=read_options,
                 report=not no_report,
                 rerun=rerun,
                 progress=progress,

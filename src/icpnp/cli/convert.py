@@ -9,26 +9,15 @@ from typing import Annotated, Any
 import typer
 
 from icpnp.cli._common import (
-    BoxesOpt,
-    CameraInfoTopicOpt,
-    CameraOpt,
-    FormatOpt,
-    ImageTopicOpt,
-    KittiCameraOpt,
-    LidarTopicOpt,
-    MaskIdOpt,
-    MasksOpt,
-    MaskTopicOpt,
-    MaxFramesOpt,
-    MaxOffsetOpt,
     app,
     fail,
-    read_options,
+    input_options,
 )
 from icpnp.errors import IcpnpError
 
 
 @app.command()
+@input_options
 def convert(
     src: Annotated[
         Path,
@@ -40,18 +29,8 @@ def convert(
             "--out", "-o", help="New (or empty) folder: camera.yaml, lidar/, images/, masks/."
         ),
     ],
-    format_: FormatOpt = None,
-    camera: CameraOpt = None,
-    masks: MasksOpt = None,
-    boxes: BoxesOpt = None,
-    mask_id: MaskIdOpt = None,
-    lidar_topic: LidarTopicOpt = None,
-    image_topic: ImageTopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    mask_topic: MaskTopicOpt = None,
-    max_offset_ms: MaxOffsetOpt = 5.0,
-    kitti_camera: KittiCameraOpt = "image_02",
-    max_frames: MaxFramesOpt = None,
+    dataset_format: str | None = None,
+    read_options: Any = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
 ) -> None:
     """Write a dataset in the icpnp folder layout, e.g. to segment its images before calibrating.
@@ -71,21 +50,9 @@ def convert(
     logging.basicConfig(level=logging.ERROR if quiet else logging.INFO, format="icpnp: %(message)s")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         fail(f"{out}: exists and is not an empty folder; choose a new or empty one")
-    opts = read_options(
-        camera,
-        masks,
-        boxes,
-        mask_id,
-        lidar_topic,
-        image_topic,
-        camera_info_topic,
-        mask_topic,
-        max_offset_ms,
-        kitti_camera,
-        max_frames,
-    )
+    opts = read_options  # ReadOptions, from @input_options
     try:
-        dataset = load_dataset(src, format_, opts)
+        dataset = load_dataset(src, dataset_format, opts)
         # readers of long recordings keep max_frames themselves; keeping again is a no-op there
         dataset = dataclasses.replace(
             dataset, frames=[dataset.frames[i] for i in opts.keep(len(dataset.frames))]

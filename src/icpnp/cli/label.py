@@ -24,21 +24,10 @@ from typing import Annotated, Any
 import typer
 
 from icpnp.cli._common import (
-    BoxesOpt,
-    CameraInfoTopicOpt,
-    CameraOpt,
-    FormatOpt,
-    ImageTopicOpt,
-    KittiCameraOpt,
-    LidarTopicOpt,
-    MaskIdOpt,
-    MasksOpt,
-    MaskTopicOpt,
-    MaxOffsetOpt,
     app,
     fail,
+    input_options,
     parse_sets,
-    read_options,
 )
 from icpnp.errors import IcpnpError
 
@@ -47,6 +36,7 @@ CLOUD_FORMATS = ("pcd", "ply")
 
 
 @app.command()
+@input_options
 def label(
     data: Annotated[
         Path,
@@ -89,17 +79,8 @@ def label(
             "pixel_weight, self_weight, max_iterations, tolerance, patience, outlier_removal).",
         ),
     ] = None,
-    format_: FormatOpt = None,
-    camera: CameraOpt = None,
-    masks: MasksOpt = None,
-    boxes: BoxesOpt = None,
-    mask_id: MaskIdOpt = None,
-    lidar_topic: LidarTopicOpt = None,
-    image_topic: ImageTopicOpt = None,
-    camera_info_topic: CameraInfoTopicOpt = None,
-    mask_topic: MaskTopicOpt = None,
-    max_offset_ms: MaxOffsetOpt = 5.0,
-    kitti_camera: KittiCameraOpt = "image_02",
+    dataset_format: str | None = None,
+    read_options: Any = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
 ) -> None:
     """Label every frame's lidar points from its 2D masks through a calibrated extrinsic.
@@ -118,24 +99,13 @@ def label(
     if cloud_format not in CLOUD_FORMATS:
         fail(f"unknown --cloud-format {cloud_format!r}; choose pcd or ply")
     try:
-        config = LabelConfig.from_dict(parse_sets(set_))
+        config = LabelConfig.from_dict(parse_sets(set_), where="--set label")
         use_reference = str(extrinsic) == "reference" and not extrinsic.exists()
         T_cam_lidar = None if use_reference else read_extrinsic(_extrinsic_file(extrinsic))
         dataset = load_dataset(
             data,
-            format_,
-            read_options(
-                camera,
-                masks,
-                boxes,
-                mask_id,
-                lidar_topic,
-                image_topic,
-                camera_info_topic,
-                mask_topic,
-                max_offset_ms,
-                kitti_camera,
-            ),
+            dataset_format,
+            read_options,
         )
         if T_cam_lidar is None:
             if dataset.T_cam_lidar_reference is None:

@@ -113,12 +113,20 @@ def demo(
     method: Annotated[
         str, typer.Option(help="default, closest, closest-affine or keypoints.")
     ] = "default",
+    paper: Annotated[
+        bool,
+        typer.Option(
+            "--paper", help="The paper's two-frame scenario instead (and what limits it)."
+        ),
+    ] = False,
 ) -> None:
-    """Simulate the paper's scenario and calibrate it end to end, printing the Table 2 errors
-    and writing the report (OUT/result/report.html).
+    """Simulate a recording and calibrate it end to end from the raw scans, printing the errors
+    against the truth and writing the report (OUT/result/report.html).
 
-    Two frames of a Jackal-sized robot 3-4 m ahead, an OS1-32-like lidar, a 640x480 camera, and
-    an initial guess 45 deg off in roll, pitch and yaw and 0.5 m off on each axis.
+    Default: a Jackal-sized robot seen in 6 frames at 2-8 m across the view (the recording to
+    make for a calibration you can trust), an OS1-32-like lidar, a 640x480 camera, and an
+    initial guess 45 deg off in roll, pitch and yaw and 0.5 m off on each axis. With --paper:
+    the paper's scenario, 2 frames at 3-4 m, which determine the extrinsic only to about a degree.
     """
     import logging
 
@@ -129,10 +137,12 @@ def demo(
     from icpnp.simulate.writer import write_simulation
 
     logging.basicConfig(level=logging.WARNING, format="icpnp: %(message)s")
+    scenario = "paper" if paper else "demo"
     try:
-        sim = run_sim(named_scenario("paper"), seed=seed)
+        sim = run_sim(named_scenario(scenario), seed=seed)
         data = write_simulation(sim, out / "sim")
-        typer.echo(f"simulated the paper's scenario in {data}")
+        what = "the paper's scenario (2 frames at 3-4 m)" if paper else "6 frames at 2-8 m"
+        typer.echo(f"simulated {what} in {data}")
         result = run_calibration(
             data, out / "result", init=out / "sim" / "init.yaml", method=method
         )
@@ -142,11 +152,13 @@ def demo(
     report = out / "result" / "report.html"
     if report.is_file():
         typer.echo(f"report: {report} (open it in a browser)")
-    typer.echo(
-        "two frames of a 0.5 m robot determine the extrinsic only to about a degree: the sigmas "
-        "above say how far to trust this run, benchmarks/table2.py measures the spread over many "
-        "trials, and frames at more distances tighten it"
-    )
+    if paper:
+        typer.echo(
+            "two frames of a 0.5 m robot at one distance determine the extrinsic only to about "
+            "a degree: a turn of the camera and a sideways shift move the object's image alike. "
+            "The sigmas above say how far to trust this run; 'icpnp demo' (6 frames at 2-8 m) "
+            "shows what frames at several distances give"
+        )
     init_err = table2_metrics(result.T_init, sim.T_cam_lidar_true)
     typer.echo(
         f"initial guess was {init_err['rotation_deg']:.1f} deg and "

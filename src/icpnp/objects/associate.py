@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from icpnp.initialization import kabsch
+from icpnp.methods.initialization import kabsch
 
 FloatArray = NDArray[np.float64]
 

@@ -15,15 +15,16 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from icpnp.camera import Camera
-from icpnp.config import CalibrationConfig, ExtractionConfig
+from icpnp.config import ExtractionConfig
 from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import invert_T, make_T, transform_points
-from icpnp.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask, mounting_rotation
+from icpnp.methods.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask, mounting_rotation
 from icpnp.objects.associate import Association, Candidate, MaskSummary, associate
 from icpnp.objects.segment import Ground, cluster, in_view, merge_fragments, regrow, remove_ground
 from icpnp.registration import Registration, register
 from icpnp.silhouette import ScanGeometry
+from icpnp.verdict import INFO, Check
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,7 @@ FloatArray = NDArray[np.float64]
 
 Key = tuple[str, str]
 Snapshot = tuple[
-    dict[Key, NDArray[np.int64]], dict[Key, PointCloud], dict[Key, str], list[str], bool
+    dict[Key, NDArray[np.int64]], dict[Key, PointCloud], dict[Key, str], list[Check], bool
 ]
 
 STATIC_MATCH_FRACTION = 0.7
@@ -64,7 +65,9 @@ class Extraction:
         object_motion: per object, its pose change between consecutive frames (the paper's
             delta P and delta yaw), from registering its clouds.
         observer_static: the scans were taken from one place (None: could not tell).
-        timings_s: seconds per stage; warnings: plain-language problems.
+        timings_s: seconds per stage.
+        notes: what the extraction found worth saying (info checks: dropped observations,
+            association notes, points found again after calibrating).
     """
 
     clouds: dict[tuple[str, str], PointCloud]
@@ -76,22 +79,22 @@ class Extraction:
     observer_static: bool | None = None
     refined: bool = False
     timings_s: dict[str, float] = field(default_factory=dict)
-    warnings: list[str] = field(default_factory=list)
+    notes: list[Check] = field(default_factory=list)
 
     def snapshot(self) -> Snapshot:
-        """The mutable selection (indices, clouds, dropped, warnings, refined), for restore()."""
+        """The mutable selection (indices, clouds, dropped, notes, refined), for restore()."""
         return (
             dict(self.indices),
             dict(self.clouds),
             dict(self.dropped),
-            list(self.warnings),
+            list(self.notes),
             self.refined,
         )
 
     def restore(self, snap: Snapshot) -> None:
         """Go back to a :meth:`snapshot`."""
         self.indices, self.clouds, self.dropped = dict(snap[0]), dict(snap[1]), dict(snap[2])
-        self.warnings, self.refined = list(snap[3]), snap[4]
+        self.notes, self.refined = list(snap[3]), snap[4]
 
     def summary(self) -> dict[str, object]:
         """Plain-Python summary for report.json."""
@@ -208,11 +211,11 @@ def extract_objects(
     dataset: Dataset,
     T_init: FloatArray | None = None,
     mounting: str | None = None,
-    config: CalibrationConfig | None = None,
+    config: ExtractionConfig | None = None,
     seed: int = 0,
 ) -> Extraction:
     """Find every masked object's points in its frame's scan (see the module docstring)."""
-    cfg = (config or CalibrationConfig()).extraction
+    cfg = config or ExtractionConfig()
     rng = np.random.default_rng(seed)
     guesses = _guesses(T_init, mounting)
     timings: dict[str, float] = {}
@@ -254,13 +257,15 @@ def extract_objects(
                 f"{key[0]}/{key[1]}: no cluster fits the mask",
             )
             ext.dropped[key] = reason
-            ext.warnings.append(reason + "; observation dropped")
+            ext.notes.append(Check("observation-dropped", INFO, reason + "; observation dropped"))
             continue
         ext.indices[key] = c.index
         ext.clouds[key] = frames[key[0]].cloud.select(c.index)
     if assoc is not None:
-        ext.warnings += [
-            n for n in assoc.notes if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)
+        ext.notes += [
+            Check("association", INFO, n)
+            for n in assoc.notes
+            if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)
         ]
     t0 = time.perf_counter()
     ext.object_motion = _object_motion(ext, keys)

@@ -11,6 +11,7 @@ from icpnp.config import ExtractionConfig
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import transform_points
 from icpnp.objects.extract import Extraction, FrameSegmentation
+from icpnp.verdict import INFO, Check
 
 FloatArray = NDArray[np.float64]
 
@@ -43,8 +44,12 @@ def refine_with_extrinsic(
         if seed_idx is not None:
             ext.indices[key] = seed_idx
             del ext.dropped[key]
-            ext.warnings.append(
-                f"{key[0]}/{key[1]}: object points found again with the calibration"
+            ext.notes.append(
+                Check(
+                    "points-found-again",
+                    INFO,
+                    f"{key[0]}/{key[1]}: object points found again with the calibration",
+                )
             )
     for key, idx in list(ext.indices.items()):
         f, seg = frames[key[0]], ext.segmentation[key[0]]

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
+from icpnp.config.loader import NON_NEGATIVE, POSITIVE, OneOf, Range, Section, load_section
 from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame
 from icpnp.errors import ConfigError
@@ -58,62 +59,78 @@ CAMERA_PRESETS: dict[str, dict[str, object]] = {
 """Camera presets: image size, focal length (px; principal point at the centre), distortion."""
 
 
-@dataclass(frozen=True)
-class ScenarioConfig:
-    """Every knob of a simulated scene. Unknown keys are rejected by :func:`scenario_config`."""
+Count = Annotated[int, Range(ge=1)]
 
-    object: str = "jackal"
+
+@dataclass(frozen=True)
+class ScenarioConfig(Section):
+    """Every knob of a simulated scene, checked like every config (:mod:`icpnp.config.loader`)."""
+
+    object: Annotated[str, OneOf(tuple(shapes.SHAPES))] = "jackal"
     """Target shape: jackal, car or person."""
-    n_objects: int = 1
+    n_objects: Count = 1
     """Targets in the scene (>= 2 writes masks/<stem>/<name>.png, several objects per frame)."""
-    n_frames: int = 2
+    n_frames: Count = 2
     """Number of synchronized lidar+camera frames."""
-    path: str = "across"
+    path: Literal["across", "spread"] = "across"
     """Target placement: 'across' (the paper: drives across the view, frames from 0.6 m left to
     0.6 m right of the optical axis at random depths in ``depth_range_m``), 'spread' (frames
     spread over the depths ``depth_range_m`` and the width of the view, random headings)."""
-    depth_range_m: tuple[float, float] = (3.0, 4.0)
+    depth_range_m: Annotated[tuple[float, float], POSITIVE] = (3.0, 4.0)
     """Range of target distances ahead of the robot, metres."""
     observer_step_m: float = 0.0
     """Forward motion of the observing robot between frames (0 = static robot), metres."""
     object_static: bool = False
     """Targets stay put (only meaningful with a moving observer: a parked car seen twice)."""
-    lidar: str = "os1-32"
+    lidar: Annotated[str, OneOf(tuple(sensors.LIDAR_PRESETS))] = "os1-32"
     """Beam layout: os1-16, vlp-16, os1-32, vlp-32c (non-uniform), hdl-64, os1-64, os1-128."""
-    lidar_columns: int = 0
+    lidar_columns: Annotated[int, NON_NEGATIVE] = 0
     """Columns per revolution (0: the preset's, e.g. 1024 for os1-*)."""
-    lidar_height_m: float = 0.75
+    lidar_height_m: Annotated[float, POSITIVE] = 0.75
     """Height of the lidar above the ground."""
-    range_noise_m: float = 0.015
+    range_noise_m: Annotated[float, NON_NEGATIVE] = 0.015
     """Lidar range noise (standard deviation), metres."""
-    azimuth_stagger: float = 1.0
+    azimuth_stagger: Annotated[float, NON_NEGATIVE] = 1.0
     """Spread of the beams' firing azimuths, in columns: each beam of the unit gets a fixed random
     offset in [0, stagger) columns (real units are calibrated per beam; 0 = all beams aligned)."""
-    dropout: float = 0.0
+    dropout: Annotated[float, Range(ge=0, lt=1)] = 0.0
     """Probability that a lidar return is missing."""
-    camera: str = "realsense"
+    camera: Annotated[str, OneOf(tuple(CAMERA_PRESETS))] = "realsense"
     """Camera preset: realsense, realsense-distorted, wide-rational, fisheye, kitti."""
     camera_offset_m: tuple[float, float, float] = (0.25, 0.02, -0.12)
     """Camera position in the lidar frame (x forward, y left, z up): mounted ahead of the lidar."""
     camera_rpy_deg: tuple[float, float, float] = (0.5, 4.0, -1.0)
     """Camera tilt in the lidar frame (roll, pitch, yaw), on top of looking along lidar +x."""
-    mount_jitter: tuple[float, float] = (2.0, 0.02)
+    mount_jitter: Annotated[tuple[float, float], NON_NEGATIVE] = (2.0, 0.02)
     """Per-seed random change of the true mounting: degrees per axis, metres per axis."""
-    mask_noise_px: float = 1.0
+    mask_noise_px: Annotated[float, NON_NEGATIVE] = 1.0
     """Segmentation boundary noise (standard deviation of the outline displacement), pixels."""
-    mask_noise_correlation_px: float = 6.0
+    mask_noise_correlation_px: Annotated[float, POSITIVE] = 6.0
     """Correlation length of the outline displacement along the outline, pixels."""
     mask_bias_px: float = 0.0
     """Systematic over- (+) or under- (-) segmentation, pixels."""
-    n_trees: int = 6
+    perturbed_frame: Annotated[int, NON_NEGATIVE] = 0
+    """The frame the one-frame model errors below apply to (``frame_mask_*``)."""
+    frame_mask_bias_px: float = 0.0
+    """Extra over- (+) or under- (-) segmentation of that one frame's masks, pixels."""
+    frame_mask_shift_px: tuple[float, float] = (0.0, 0.0)
+    """Shift (du, dv) of that one frame's masks, pixels (a segmenter or sync error)."""
+    range_bias_m: float = 0.0
+    """Added to every lidar range (an uncalibrated range offset), metres."""
+    time_offset_s: float = 0.0
+    """Camera exposure minus lidar time: with ``object_speed_mps`` the camera sees every target
+    displaced along its heading by speed x offset from where the lidar saw it."""
+    object_speed_mps: float = 0.0
+    """Speed of the targets along their heading (only matters with ``time_offset_s``)."""
+    n_trees: Annotated[int, NON_NEGATIVE] = 6
     """Trees around the scene (static structure)."""
     person_behind: bool = True
     """A person standing behind the robot (out of the camera's view, in the lidar's)."""
-    n_other_cars: int = 0
+    n_other_cars: Annotated[int, NON_NEGATIVE] = 0
     """Parked cars away from the target's path (distractors)."""
-    init_rot_deg: float = 45.0
+    init_rot_deg: Annotated[float, NON_NEGATIVE] = 45.0
     """Initial-guess error per Euler axis (random signs), degrees (the paper: 45)."""
-    init_trans_m: float = 0.5
+    init_trans_m: Annotated[float, NON_NEGATIVE] = 0.5
     """Initial-guess error per axis (random signs), metres (the paper: 0.5)."""
     images: bool = True
     """Render and write camera images (masks are always written)."""
@@ -123,9 +140,14 @@ class ScenarioConfig:
     def replace(self, **changes: Any) -> ScenarioConfig:
         return scenario_config(dataclasses.asdict(self) | changes)
 
+    def problems(self) -> list[str]:
+        lo, hi = self.depth_range_m
+        return [] if lo <= hi else [f"depth_range_m: must be increasing, got {self.depth_range_m}"]
+
 
 SCENARIOS: dict[str, dict[str, object]] = {
     "paper": {},
+    "demo": {"n_frames": 6, "path": "spread", "depth_range_m": (2.0, 8.0)},
     "spread": {"n_frames": 8, "path": "spread", "depth_range_m": (2.0, 6.0)},
     "spread-16-distorted": {
         "n_frames": 8,
@@ -160,35 +182,9 @@ SCENARIOS: dict[str, dict[str, object]] = {
 
 
 def scenario_config(values: dict[str, object]) -> ScenarioConfig:
-    """Build a config from a dict, rejecting unknown keys and checking ranges."""
-    names = {f.name for f in dataclasses.fields(ScenarioConfig)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ConfigError(f"unknown scenario option(s): {', '.join(unknown)}")
-    vals = dict(values)
-    for key in ("depth_range_m", "camera_offset_m", "camera_rpy_deg", "mount_jitter"):
-        if key in vals:
-            vals[key] = tuple(float(v) for v in vals[key])  # type: ignore[attr-defined]
-    cfg = ScenarioConfig(**vals)  # type: ignore[arg-type]
-    if cfg.object not in shapes.SHAPES:
-        raise ConfigError(
-            f"unknown object {cfg.object!r}; choose one of {', '.join(shapes.SHAPES)}"
-        )
-    if cfg.camera not in CAMERA_PRESETS:
-        raise ConfigError(
-            f"unknown camera {cfg.camera!r}; choose one of {', '.join(CAMERA_PRESETS)}"
-        )
-    if cfg.lidar not in sensors.LIDAR_PRESETS:
-        raise ConfigError(
-            f"unknown lidar {cfg.lidar!r}; choose one of {', '.join(sensors.LIDAR_PRESETS)}"
-        )
-    if cfg.path not in ("across", "spread"):
-        raise ConfigError(f"unknown path {cfg.path!r}; choose across or spread")
-    if cfg.n_frames < 1 or cfg.n_objects < 1:
-        raise ConfigError("n_frames and n_objects must be >= 1")
-    if not 0 < cfg.depth_range_m[0] <= cfg.depth_range_m[1]:
-        raise ConfigError(f"depth_range_m {cfg.depth_range_m} must be increasing and positive")
-    return cfg
+    """Build a config from a dict: unknown keys, wrong types, values out of range and unknown
+    presets are a :class:`ConfigError` naming the key."""
+    return load_section(ScenarioConfig, values, "scenario")
 
 
 def named_scenario(name: str, **overrides: object) -> ScenarioConfig:
@@ -266,12 +262,14 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
     for k in range(config.n_frames):
         stem = f"{k:06d}"
         T_wl = observer[k]
-        scene = Scene()
-        scene.extend(static)
-        for name in names:
-            scene.extend(shapes.SHAPES[config.object](object_poses[name][k], object_ids[name]))
-        sc = sensors.scan(scene, lidar, T_wl, rng)
-        view = sensors.render(scene, camera, T_wl @ T_lidar_cam, rng)
+        sc = sensors.scan(
+            _scene(config, static, names, object_poses, object_ids, k), lidar, T_wl, rng
+        )
+        # the camera sees the targets where they are at its exposure (time_offset_s later)
+        moved = config.object_speed_mps * config.time_offset_s
+        seen = _scene(config, static, names, object_poses, object_ids, k, moved)
+        view = sensors.render(seen, camera, T_wl @ T_lidar_cam, rng)
+        one = k == config.perturbed_frame
         masks = {}
         for name in names:
             clean = view.instance == object_ids[name]
@@ -280,7 +278,8 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
                 rng,
                 config.mask_noise_px,
                 config.mask_noise_correlation_px,
-                config.mask_bias_px,
+                config.mask_bias_px + (config.frame_mask_bias_px if one else 0.0),
+                config.frame_mask_shift_px if one else (0.0, 0.0),
             )
         cloud = PointCloud(sc.points_lidar, {"intensity": sc.intensity, "ring": sc.ring})
         obj_clouds = {}
@@ -308,6 +307,24 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
     )
 
 
+def _scene(
+    config: ScenarioConfig,
+    static: Scene,
+    names: list[str],
+    object_poses: dict[str, list[FloatArray]],
+    object_ids: dict[str, int],
+    k: int,
+    forward_m: float = 0.0,
+) -> Scene:
+    """Frame k's scene: the static part and every target, moved ``forward_m`` along its heading."""
+    scene = Scene()
+    scene.extend(static)
+    step = make_T(np.eye(3), [forward_m, 0.0, 0.0])
+    for name in names:
+        scene.extend(shapes.SHAPES[config.object](object_poses[name][k] @ step, object_ids[name]))
+    return scene
+
+
 def _lidar(config: ScenarioConfig, rng: np.random.Generator) -> sensors.LidarModel:
     base = sensors.LidarModel.preset(config.lidar)
     step = 2 * np.pi / base.n_columns
@@ -317,6 +334,7 @@ def _lidar(config: ScenarioConfig, rng: np.random.Generator) -> sensors.LidarMod
     return dataclasses.replace(
         base,
         range_noise_m=config.range_noise_m,
+        range_bias_m=config.range_bias_m,
         dropout=config.dropout,
         azimuth_offsets_rad=tuple(float(v) for v in offsets),
     )

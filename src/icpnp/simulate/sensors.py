@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
+from scipy.ndimage import shift as nd_shift
 
 from icpnp.camera import Camera
 from icpnp.errors import ConfigError
@@ -73,6 +74,8 @@ class LidarModel:
     min_range_m: float = 0.3
     max_range_m: float = 100.0
     dropout: float = 0.0
+    range_bias_m: float = 0.0
+    """Added to every range (an uncalibrated range offset: a model error icpnp does not fit)."""
     azimuth_offsets_rad: tuple[float, ...] = ()
     """Per-beam azimuth offset (real units fire their beams at staggered azimuths); empty = 0."""
 
@@ -115,7 +118,7 @@ def scan(
     keep = np.isfinite(hits.t) & (hits.t >= lidar.min_range_m) & (hits.t <= lidar.max_range_m)
     if lidar.dropout > 0:
         keep &= rng.random(len(keep)) >= lidar.dropout
-    r = hits.t[keep] + rng.normal(0.0, lidar.range_noise_m, keep.sum())
+    r = hits.t[keep] + rng.normal(0.0, lidar.range_noise_m, keep.sum()) + lidar.range_bias_m
     pts = dirs[keep] * r[:, None]
     cos_inc = np.abs(np.einsum("ij,ij->i", hits.normal[keep], dirs[keep] @ R.T))
     albedo = scene.albedo_of(hits.primitive[keep])
@@ -171,19 +174,23 @@ def noisy_mask(
     boundary_noise_px: float,
     correlation_px: float = 6.0,
     bias_px: float = 0.0,
+    shift_px: tuple[float, float] = (0.0, 0.0),
 ) -> NDArray[np.bool_]:
     """Segmentation-like mask errors: the outline moves by a smooth random field.
 
     The clean outline is shifted outwards by ``bias_px`` plus a Gaussian random field with standard
     deviation ``boundary_noise_px`` and correlation length ``correlation_px`` (as segmenters do:
-    wobbly, locally consistent outlines rather than salt-and-pepper noise).
+    wobbly, locally consistent outlines rather than salt-and-pepper noise); ``shift_px`` (du, dv)
+    moves the whole mask (sub-pixel: the signed distance field is shifted, then thresholded).
     """
-    if boundary_noise_px <= 0 and bias_px == 0:
+    if boundary_noise_px <= 0 and bias_px == 0 and shift_px == (0.0, 0.0):
         return mask.copy()
     m = mask.astype(np.uint8)
     d_in = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     d_out = cv2.distanceTransform(1 - m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     sdf = np.where(mask, -(d_in - 0.5), d_out - 0.5)
+    if shift_px != (0.0, 0.0):
+        sdf = nd_shift(sdf, (shift_px[1], shift_px[0]), order=1, mode="nearest")
     field = np.zeros(mask.shape)
     if boundary_noise_px > 0:
         white = rng.normal(size=mask.shape)

@@ -31,7 +31,7 @@ def truth_observations(
                     sim.dataset.camera,
                     geometry,
                     ring=c.field("ring"),
-                    bottom_edges=cfg.solver.bottom_edges,
+                    bottom_edges=cfg.objective.bottom_edges,
                 )
             )
     return out

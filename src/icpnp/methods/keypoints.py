@@ -22,7 +22,7 @@ coarse detector (ASIFT: SIFT on simulated affine tilts of the image) finds match
 footprint is seen rotated and foreshortened; once a step moves the object's image by only a few
 pixels, upright SIFT takes over. A keypoint is only as exact as the lidar's sampling of the outline
 (a few pixels), so from then on each PnP pools the pairs of every iteration since, and the loop
-stops when a step moves the image by less than ``keypoint_tol_px``.
+stops when a step moves the image by less than ``keypoints.tol_px``.
 """
 
 from __future__ import annotations
@@ -36,138 +36,25 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from icpnp.camera import Camera
-from icpnp.config import SolverConfig
-from icpnp.errors import CalibrationError, ConfigError
+from icpnp.config import KeypointConfig
+from icpnp.errors import ConfigError
+from icpnp.footprint import ROI_PAD_PX, Footprint, render_footprint
 from icpnp.geometry import invert_T, transform_points
 from icpnp.matching import affine_premap
+from icpnp.methods.closest import closest_cost
+from icpnp.methods.pnp import PnPResult, solve_pnp
+from icpnp.methods.trace import MethodTrace
 from icpnp.observations import Observation
-from icpnp.paper import IterationTrace, closest_cost
-from icpnp.pnp import PnPResult, solve_pnp
 
 FloatArray = NDArray[np.float64]
 Features = tuple[FloatArray, NDArray | None]
 """Keypoints (K, 2), image pixels (u, v), and their descriptors (K, D) (None when K = 0)."""
 
 DETECTORS = ("sift", "asift", "orb")
-SHADINGS = ("none", "depth")
 LIFTS = ("ray", "nearest")
 ASIFT_MAX_TILT = 2
 """ASIFT's tilts: sqrt(2)^k for k <= this (views up to 60 deg off-axis; 5 in the ASIFT paper
 costs 2.4x the time and found no more starts on the simulator)."""
-CANVAS_REACH = 2
-"""The footprint is drawn up to this many image sizes beyond each border of the image."""
-ROI_PAD_PX = 24
-"""Margin around the footprint and the mask when cropping (descriptor support, ORB's border)."""
-
-
-@dataclass
-class Footprint:
-    """A rendered footprint and what is needed to lift its pixels back to 3D.
-
-    Attributes:
-        image: (h, w) float32 in [0, 1]: 1 on the footprint (or its depth shading), 0 elsewhere,
-            on a canvas around the footprint that may reach beyond the camera image.
-        origin_uv: (u, v) image pixel of the canvas pixel (0, 0).
-        uv_px: (K, 2) projections of the observation's points that project (distorted pixels).
-        depth_m: (K,) their depth along the optical axis. index: (K,) their rows in points_lidar.
-    """
-
-    image: NDArray[np.float32]
-    origin_uv: tuple[int, int]
-    uv_px: FloatArray
-    depth_m: FloatArray
-    index: NDArray[np.int64]
-
-
-def _sphere(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Range, azimuth (unwrapped around the mean bearing) and elevation of lidar points."""
-    r = np.linalg.norm(points, axis=1)
-    az = np.arctan2(points[:, 1], points[:, 0])
-    ref = np.arctan2(np.sin(az).mean(), np.cos(az).mean())
-    az = ref + np.angle(np.exp(1j * (az - ref)))
-    el = np.arcsin(np.clip(points[:, 2] / np.maximum(r, 1e-9), -1.0, 1.0))
-    return r, az, el
-
-
-def _cell_extent(
-    beam: NDArray[np.int64], az: FloatArray, el: FloatArray
-) -> tuple[float, FloatArray, FloatArray]:
-    """Half a column (rad), and each point's half gap down and up to the next beams (rad)."""
-    beams = np.unique(beam)
-    el_b = np.array([np.median(el[beam == b]) for b in beams])
-    steps = [np.diff(np.sort(az[beam == b])) for b in beams]
-    d = np.concatenate(steps) if steps else np.zeros(0)
-    d = d[d > 1e-7]
-    half_az = 0.5 * float(np.median(d)) if len(d) else float(np.radians(0.1))
-    if len(beams) > 1:
-        per_index = np.diff(el_b) / np.maximum(np.diff(beams), 1)  # gap per beam index
-        up, down = np.r_[per_index, per_index[-1]], np.r_[per_index[0], per_index]
-    else:
-        up = down = np.array([2.0 * half_az])
-    pos = np.searchsorted(beams, beam)
-    return half_az, 0.5 * down[pos], 0.5 * up[pos]
-
-
-def render_footprint(
-    obs: Observation, camera: Camera, T_cam_lidar: FloatArray, shading: str = "none"
-) -> Footprint:
-    """Eq. (4): the object's footprint under T_cam_lidar, drawn as the scan-grid cells of its
-    returns.
-
-    Args:
-        obs: the observation; camera: its camera; T_cam_lidar: (4, 4) the current estimate.
-        shading: ``none`` (binary, comparable with a mask) or ``depth`` (near cells bright, far
-            cells dim, drawn far to near).
-    """
-    if shading not in SHADINGS:
-        raise ConfigError(f"unknown keypoint shading {shading!r}; choose {', '.join(SHADINGS)}")
-    p = obs.points_lidar
-    r, az, el = _sphere(p)
-    half_az, down, up = _cell_extent(obs.beam, az, el)
-    corners = []
-    for da, de in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-        a, e = az + da * half_az, el + np.where(de < 0, -down, up)
-        corners.append(
-            np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], 1) * r[:, None]
-        )
-    uv_c, ok_c = camera.project(transform_points(T_cam_lidar, np.concatenate(corners)))
-    n = len(p)
-    uv_c, ok = uv_c.reshape(4, n, 2), ok_c.reshape(4, n).all(axis=0)
-    p_cam = transform_points(T_cam_lidar, p)
-    uv, valid = camera.project(p_cam)
-    index = np.nonzero(valid)[0]
-    quads = np.transpose(uv_c[:, ok], (1, 0, 2))
-    image, origin = _canvas(quads, camera)
-    if len(quads):
-        q = np.rint((quads - np.array(origin, dtype=float)) * 16.0)  # 4 fractional bits
-        q = np.clip(q, -(2**24), 2**24).astype(np.int32)
-        if shading == "none":
-            cv2.fillPoly(image, list(q), 1.0, lineType=cv2.LINE_8, shift=4)
-        else:
-            _fill_by_depth(image, q, p_cam[ok, 2])
-    return Footprint(image, origin, uv[index], p_cam[index, 2], index)
-
-
-def _canvas(quads: FloatArray, camera: Camera) -> tuple[NDArray[np.float32], tuple[int, int]]:
-    """An empty canvas around projected cells (Q, 4, 2), within :data:`CANVAS_REACH` image sizes
-    beyond each border of the image, and the image pixel of its (0, 0)."""
-    w, h = camera.width, camera.height
-    if len(quads) == 0:
-        return np.zeros((1, 1), np.float32), (0, 0)
-    lo = np.floor(quads.reshape(-1, 2).min(axis=0)) - ROI_PAD_PX
-    hi = np.ceil(quads.reshape(-1, 2).max(axis=0)) + ROI_PAD_PX
-    k = CANVAS_REACH
-    u0, v0 = int(np.clip(lo[0], -k * w, (k + 1) * w)), int(np.clip(lo[1], -k * h, (k + 1) * h))
-    u1, v1 = int(np.clip(hi[0], -k * w, (k + 1) * w)), int(np.clip(hi[1], -k * h, (k + 1) * h))
-    return np.zeros((max(v1 - v0, 1), max(u1 - u0, 1)), np.float32), (u0, v0)
-
-
-def _fill_by_depth(image: NDArray[np.float32], quads: NDArray[np.int32], z: FloatArray) -> None:
-    """Draw cells far to near, brightness 1 at the nearest depth falling to 0.3 at the farthest."""
-    span = max(float(z.max() - z.min()), 1e-6)
-    shade = 1.0 - 0.7 * (z - z.min()) / span
-    for k in np.argsort(-z):
-        cv2.fillPoly(image, [quads[k]], float(shade[k]), lineType=cv2.LINE_8, shift=4)
 
 
 def _detector(name: str) -> tuple[cv2.Feature2D, int]:
@@ -208,7 +95,7 @@ def detect(image: NDArray[np.float32], detector: str, blur_px: float, upright: b
 
 def detect_in_roi(
     image: NDArray[np.float32],
-    cfg: SolverConfig,
+    cfg: KeypointConfig,
     detector: str,
     origin_uv: tuple[int, int] = (0, 0),
 ) -> Features:
@@ -220,7 +107,7 @@ def detect_in_roi(
     h, w = image.shape
     u0, v0 = max(int(uu.min()) - ROI_PAD_PX, 0), max(int(vv.min()) - ROI_PAD_PX, 0)
     u1, v1 = min(int(uu.max()) + ROI_PAD_PX + 1, w), min(int(vv.max()) + ROI_PAD_PX + 1, h)
-    uv, desc = detect(image[v0:v1, u0:u1], detector, cfg.keypoint_blur_px, cfg.keypoint_upright)
+    uv, desc = detect(image[v0:v1, u0:u1], detector, cfg.blur_px, cfg.upright)
     return uv + np.array([u0 + origin_uv[0], v0 + origin_uv[1]], dtype=float), desc
 
 
@@ -324,14 +211,14 @@ def match_observation(
     obs: Observation,
     camera: Camera,
     T_cam_lidar: FloatArray,
-    cfg: SolverConfig,
+    cfg: KeypointConfig,
     detector: str,
     observed: Features,
 ) -> Matches:
     """Render, detect, match and lift one observation's keypoints under T_cam_lidar;
     ``observed`` holds the features of its mask (or image) from the same detector."""
-    fp = render_footprint(obs, camera, T_cam_lidar, cfg.keypoint_shading)
-    A = _premap_matrix(fp, obs.mask) if cfg.keypoint_affine_premap else None
+    fp = render_footprint(obs, camera, T_cam_lidar, cfg.shading)
+    A = _premap_matrix(fp, obs.mask) if cfg.affine_premap else None
     if A is None:
         uv_fp, desc_fp = detect_in_roi(fp.image, cfg, detector, fp.origin_uv)
     else:  # drawn where eq. (5) puts it in the image, then mapped back
@@ -340,15 +227,13 @@ def match_observation(
         img = cv2.warpAffine(fp.image, M, (camera.width, camera.height), flags=cv2.INTER_LINEAR)
         uv_fp, desc_fp = detect_in_roi(np.asarray(img, dtype=np.float32), cfg, detector)
     norm = _detector(detector)[1]
-    pairs = match_descriptors(
-        desc_fp, observed[1], norm, cfg.keypoint_ratio, cfg.keypoint_cross_check
-    )
+    pairs = match_descriptors(desc_fp, observed[1], norm, cfg.ratio, cfg.cross_check)
     uv_a = uv_fp[pairs[:, 0]]
     if A is not None and len(uv_a):
         uv_a = (uv_a - A[:, 2]) @ np.linalg.inv(A[:, :2]).T
     # a keypoint of the footprint lies within a few cells of some return
     cell_px = np.sqrt(max(float((fp.image > 0).sum()), 1.0) / max(len(fp.uv_px), 1))
-    P, ok = lift_keypoints(uv_a, fp, obs, camera, T_cam_lidar, cfg.keypoint_lift, 4.0 * cell_px)
+    P, ok = lift_keypoints(uv_a, fp, obs, camera, T_cam_lidar, cfg.lift, 4.0 * cell_px)
     uv_a, uv_b, P = uv_a[ok], observed[0][pairs[ok, 1]], P[ok]
     inliers = np.zeros(len(P), dtype=bool)
     if len(P) >= 3:
@@ -356,7 +241,7 @@ def match_observation(
             uv_a.astype(np.float32),
             uv_b.astype(np.float32),
             method=cv2.RANSAC,
-            ransacReprojThreshold=cfg.keypoint_ransac_px,
+            ransacReprojThreshold=cfg.ransac_px,
             maxIters=2000,
             confidence=0.999,
         )
@@ -384,16 +269,16 @@ def keypoint_pairs(
     observations: Sequence[Observation],
     camera: Camera,
     T_cam_lidar: FloatArray,
-    cfg: SolverConfig,
+    cfg: KeypointConfig,
     detector: str,
     observed: Mapping[str, Features],
 ) -> KeypointPairs:
-    """The inlier matches of every observation with at least ``keypoint_min_inliers`` of them
+    """The inlier matches of every observation with at least ``min_inliers`` of them
     (see :func:`match_observation`; ``observed`` by observation label)."""
     P, uv, counts = [np.zeros((0, 3))], [np.zeros((0, 2))], {}
     for o in observations:
         m = match_observation(o, camera, T_cam_lidar, cfg, detector, observed[o.label])
-        keep = m.inliers & (m.inliers.sum() >= cfg.keypoint_min_inliers)
+        keep = m.inliers & (m.inliers.sum() >= cfg.min_inliers)
         P.append(m.points_lidar[keep])
         uv.append(m.uv_observed_px[keep])
         counts[o.label] = int(keep.sum())
@@ -420,57 +305,58 @@ def solve_keypoints(
     observations: Sequence[Observation],
     camera: Camera,
     T0: FloatArray,
-    cfg: SolverConfig,
+    cfg: KeypointConfig,
     images: Mapping[str, NDArray[np.uint8]] | None = None,
-) -> tuple[FloatArray, IterationTrace]:
-    """The keypoint method from T0: T_cam_lidar (4, 4) and a trace of the iterations.
+) -> MethodTrace:
+    """The keypoint method from T0: the estimate T_cam_lidar (4, 4) and its iterations.
 
     Args:
         observations: the objects' points and masks. camera: their camera.
         T0: (4, 4) the initial T_cam_lidar (the paper's TR_0).
-        cfg: the ``keypoint_*`` fields and ``ransac_reprojection_px``.
+        cfg: the keypoint method's section.
         images: optional camera images by observation label: match the footprints with the
             images inside the masks instead of the bare masks.
-    Raises:
-        CalibrationError: under T0 the footprints and masks share too few keypoint matches (the
-            footprints are unlike the masks, or no object point projects).
+    Returns:
+        The trace; not converged, with the reason in ``message``, when the footprints and masks
+        share too few keypoint matches (under T0: the footprints look unlike the masks, or the
+        start is too far off) or PnP fails.
     """
     obs = list(observations)
     features = _feature_cache(obs, cfg, images)
     T = np.asarray(T0, dtype=float).copy()
-    trace = IterationTrace()
+    trace = MethodTrace(T)
     pool: list[KeypointPairs] = []
-    settled = cfg.keypoint_coarse_detector in ("", cfg.keypoint_detector)
-    for it in range(1, cfg.keypoint_max_iterations + 1):
-        detector = cfg.keypoint_detector if settled else cfg.keypoint_coarse_detector
+    settled = cfg.coarse_detector in ("", cfg.detector)
+    for it in range(1, cfg.max_iterations + 1):
+        detector = cfg.detector if settled else cfg.coarse_detector
         pairs = keypoint_pairs(obs, camera, T, cfg, detector, features(detector))
         n = len(pairs.points_lidar)
-        if n < cfg.keypoint_min_matches:
-            _give_up(it, n, cfg)
-            trace.message = f"only {n} keypoint matches at iteration {it}"
+        if n < cfg.min_matches:
+            trace.message = _too_few(it, n, cfg)
             break
         pool.append(pairs)
         res = _pnp_step(pool, camera, T, cfg)
         motion = image_motion_px(obs, camera, T, res.T_cam_lidar) if res.ok else float("inf")
         trace.history.append(_record(it, closest_cost(obs, camera, T), pool, res, motion, settled))
         trace.iterations = it
-        if not res.ok or res.inliers.sum() < cfg.keypoint_min_matches:
+        if not res.ok or res.inliers.sum() < cfg.min_matches:
             trace.message = f"PnP failed ({int(res.inliers.sum())} inliers of {n} pairs)"
             break
         T = res.T_cam_lidar
-        if settled and motion < cfg.keypoint_tol_px:
+        if settled and motion < cfg.tol_px:
             trace.converged = True
             break
-        if motion > cfg.keypoint_pool_px or not settled:
+        if motion > cfg.pool_px or not settled:
             # pool afresh: after a big step, or from the switch to the fine detector on
-            pool, settled = [], settled or motion <= cfg.keypoint_pool_px
+            pool, settled = [], settled or motion <= cfg.pool_px
     else:
-        trace.message = f"no convergence in {cfg.keypoint_max_iterations} iterations"
-    return T, trace
+        trace.message = f"no convergence in {cfg.max_iterations} iterations"
+    trace.T_cam_lidar = T
+    return trace
 
 
 def _feature_cache(
-    obs: list[Observation], cfg: SolverConfig, images: Mapping[str, NDArray[np.uint8]] | None
+    obs: list[Observation], cfg: KeypointConfig, images: Mapping[str, NDArray[np.uint8]] | None
 ) -> Callable[[str], dict[str, Features]]:
     """detector -> the features of every observation's mask (or image), computed once."""
     cache: dict[str, dict[str, Features]] = {}
@@ -485,14 +371,15 @@ def _feature_cache(
     return features
 
 
-def _give_up(iteration: int, n: int, cfg: SolverConfig) -> None:
-    """Too few matches: an error under the initial guess (nothing was done), else a stop."""
+def _too_few(iteration: int, n: int, cfg: KeypointConfig) -> str:
+    """Why the method stopped with too few matches."""
     if iteration == 1:
-        raise CalibrationError(
+        return (
             f"only {n} keypoint matches between the projected footprints and the masks under "
-            f"the initial guess (at least {cfg.keypoint_min_matches} needed): the footprints "
-            "look unlike the masks, or the initial guess is too far off"
+            f"the initial guess (at least {cfg.min_matches} needed): the footprints look unlike "
+            "the masks, or the initial guess is too far off"
         )
+    return f"only {n} keypoint matches at iteration {iteration}"
 
 
 def _record(
@@ -511,9 +398,9 @@ def _record(
 
 
 def _pnp_step(
-    pool: list[KeypointPairs], camera: Camera, T: FloatArray, cfg: SolverConfig
+    pool: list[KeypointPairs], camera: Camera, T: FloatArray, cfg: KeypointConfig
 ) -> PnPResult:
-    """PnP (``keypoint_pnp``) on the pooled pairs, from T."""
+    """PnP (``cfg.pnp``) on the pooled pairs, from T."""
     P = np.concatenate([p.points_lidar for p in pool])
     uv = np.concatenate([p.uv_px for p in pool])
-    return solve_pnp(P, uv, camera, T, cfg.keypoint_pnp, cfg.ransac_reprojection_px)
+    return solve_pnp(P, uv, camera, T, cfg.pnp, cfg.pnp_ransac_px)

@@ -15,29 +15,18 @@ object away from the camera until its whole projection fits inside the mask: the
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.config import SolverConfig
+from icpnp.config import ClosestConfig, SolverConfig
 from icpnp.geometry import invert_T, transform_points
 from icpnp.matching import affine_premap
+from icpnp.methods.pnp import solve_pnp
+from icpnp.methods.trace import MethodTrace
 from icpnp.observations import Observation
-from icpnp.pnp import solve_pnp
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass
-class IterationTrace:
-    """What one solve went through: a record per iteration."""
-
-    history: list[dict[str, float]] = field(default_factory=list)
-    converged: bool = False
-    iterations: int = 0
-    message: str = ""
 
 
 def closest_pairs(
@@ -81,14 +70,16 @@ def solve_closest(
     observations: list[Observation],
     camera: Camera,
     T0: FloatArray,
-    cfg: SolverConfig,
+    solver: SolverConfig,
+    cfg: ClosestConfig,
     affine: bool = False,
-) -> tuple[FloatArray, IterationTrace]:
-    """Algorithm 1 with the Closest (or Closest-affine) operator: T_cam_lidar and a trace."""
+) -> MethodTrace:
+    """Algorithm 1 with the Closest (or Closest-affine) operator, from T0."""
     T = np.asarray(T0, dtype=float).copy()
-    trace = IterationTrace()
-    tol_rot = np.radians(cfg.tol_rotation_deg)
-    for it in range(1, cfg.max_iterations + 1):
+    trace = MethodTrace(T)
+    tol_rot = np.radians(solver.tol_rotation_deg)
+    P = np.zeros((0, 3))
+    for it in range(1, solver.max_iterations + 1):
         P, M, cost = closest_pairs(observations, camera, T, affine)
         if len(P) < 6:
             trace.message = "fewer than 6 object points project into the camera"
@@ -102,11 +93,11 @@ def solve_closest(
         step = res.T_cam_lidar @ invert_T(T)
         angle = np.arccos(np.clip((np.trace(step[:3, :3]) - 1) / 2, -1, 1))
         T = res.T_cam_lidar
-        if angle < tol_rot and np.linalg.norm(step[:3, 3]) < cfg.tol_translation_m:
+        if angle < tol_rot and np.linalg.norm(step[:3, 3]) < solver.tol_translation_m:
             trace.converged = True
             break
     else:
-        trace.message = f"no convergence in {cfg.max_iterations} iterations"
+        trace.message = f"no convergence in {solver.max_iterations} iterations"
     if trace.converged:
         trace.history.append(
             {
@@ -115,4 +106,5 @@ def solve_closest(
                 "pairs": float(len(P)),
             }
         )
-    return T, trace
+    trace.T_cam_lidar = T
+    return trace

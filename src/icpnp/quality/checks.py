@@ -1,20 +1,17 @@
-"""Plain-language checks of a calibration's data and result, and the verdict they add up to.
+"""Plain-language checks of a calibration's data and result: the one source of its verdict.
 
 Each check looks at one way the data can leave the extrinsic poorly determined (too few or too
 small observations, all at one depth or in one image region, an object that did not move) or one
 way the result can be wrong (it does not fit the masks, it did not converge, some observation is
-an outlier). A check that fires says what was seen, in numbers, and what to do about it.
-
-Levels: ``fail`` checks make the verdict FAIL (do not use the extrinsic); ``warn`` checks make it
-WARN (usable, with the stated uncertainty; follow the advice to tighten it); ``info`` checks note
-something that limits a few observations but not the result (a far frame among near ones).
-No fail or warn: PASS.
+an outlier, a paper method stopped away from the silhouettes' best fit, the observations disagree
+more than their noise explains). A check that fires says what was seen, in numbers, and what to
+do about it. The verdict is :func:`~icpnp.verdict.verdict_of` the checks (levels: see
+:mod:`icpnp.verdict`).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -24,31 +21,11 @@ from icpnp.camera import Camera
 from icpnp.config import QualityConfig
 from icpnp.geometry import rotation_angle_deg
 from icpnp.observations import Observation
-from icpnp.quality import ObservationReport, Uncertainty, geometry_warnings
+from icpnp.quality.covariance import AXIS_NAMES, Uncertainty, error_lidar_axes
+from icpnp.quality.reports import ObservationReport
+from icpnp.verdict import FAIL, INFO, WARN, Check, verdict_of
 
 FloatArray = NDArray[np.float64]
-
-FAIL = "fail"
-WARN = "warn"
-INFO = "info"
-
-
-@dataclass(frozen=True)
-class Check:
-    """One finding: a stable code (for scripts), a level and the message for people."""
-
-    code: str
-    level: str
-    message: str
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def verdict_of(checks: list[Check]) -> str:
-    """FAIL if any check failed, WARN if any warned, else PASS."""
-    levels = {c.level for c in checks}
-    return "FAIL" if FAIL in levels else "WARN" if WARN in levels else "PASS"
 
 
 # ----------------------------------------------------------------------------- the result
@@ -60,11 +37,15 @@ def result_checks(
     converged: bool,
     cfg: QualityConfig,
     check_deviation: bool = True,
+    why: str = "",
 ) -> list[Check]:
-    """Does the estimate fit the masks, did it converge, is it determined well enough to use?"""
+    """Does the estimate fit the masks, did it converge, is it determined well enough to use?
+    ``why``: the method's reason for stopping when it did not converge."""
     out = []
     if not converged:
-        out.append(Check("not-converged", FAIL, "the solve did not converge"))
+        out.append(
+            Check("not-converged", FAIL, "the solve did not converge" + (f": {why}" if why else ""))
+        )
     mean_iou = float(np.mean([r.iou for r in reports])) if reports else float("nan")
     if not np.isfinite(mean_iou) or mean_iou < cfg.min_iou:  # NaN fails, never passes
         out.append(
@@ -318,3 +299,155 @@ def _outliers(reports: list[ObservationReport], cfg: QualityConfig) -> list[Chec
             "blur, a moving object): check or drop those frames",
         )
     ]
+
+
+def geometry_warnings(u: Uncertainty, cfg: QualityConfig) -> list[str]:
+    """One plain-language warning when the data leave some directions poorly determined, with
+    what to record to fix it."""
+    weak = [
+        f"{AXIS_NAMES[k]} {s:.2f} deg"
+        for k, s in enumerate(u.sigma_rpy_deg)
+        if s > cfg.max_sigma_rotation_deg
+    ]
+    cam_axes = ("camera x (sideways)", "camera y (vertical)", "camera z (depth)")
+    weak += [
+        f"{cam_axes[k]} {100 * s:.1f} cm"
+        for k, s in enumerate(u.sigma_cam_xyz_m)
+        if s > cfg.max_sigma_translation_m
+    ]
+    if not weak:
+        return []
+    coef = float(u.strongest_correlation["coefficient"])  # type: ignore[arg-type]
+    names = [str(n) for n in u.strongest_correlation["between"]]  # type: ignore[attr-defined]
+    coupled = ""
+    if abs(coef) > 0.95:
+        coupled = f"; {names[0]} and {names[1]} are nearly interchangeable ({coef:+.3f})"
+    return [
+        "weak geometry: sigma " + ", ".join(weak) + coupled + ". Add frames with the object at "
+        "other distances and in other parts of the image (or several objects)"
+    ]
+
+
+# ----------------------------------------------------------------------------- the solver
+def minimum_check(
+    T: FloatArray, T_refined: FloatArray, unc: Uncertainty, method: str, cfg: QualityConfig
+) -> list[Check]:
+    """The paper's methods stop where their own pairing is satisfied, which need not be where the
+    silhouettes fit (the closest drift, a keypoint valley). ``T_refined`` is their result refined
+    with the default objective: a move of more than ``max_minimum_shift_sigma`` sigmas warns, and
+    fails when it is also larger than the weak-geometry limits (0.3 deg, 2 cm by default)."""
+    e = error_lidar_axes(T_refined, T)
+    sd = np.r_[np.radians(unc.sigma_rpy_deg), unc.sigma_xyz_m]
+    z = np.abs(e) / np.maximum(sd, 1e-12)
+    k = int(np.argmax(z))
+    if z[k] <= cfg.max_minimum_shift_sigma:
+        return []
+    shift = np.degrees(e[k]) if k < 3 else 100 * e[k]
+    unit = "deg" if k < 3 else "cm"
+    big = (
+        np.degrees(np.abs(e[:3])).max() > cfg.max_sigma_rotation_deg
+        or np.abs(e[3:]).max() > cfg.max_sigma_translation_m
+    )
+    return [
+        Check(
+            "not-at-minimum",
+            FAIL if big else WARN,
+            f"{method} stopped away from where the silhouettes fit best: refining its result "
+            f"moves {AXIS_NAMES[k]} by {shift:+.2f} {unit} ({z[k]:.0f} sigma). Use --method "
+            "default",
+        )
+    ]
+
+
+def bootstrap_check(boot: dict[str, Any], n_observations: int, cfg: QualityConfig) -> list[Check]:
+    """Warn when resampling the observations moves some axis more than its reported sigma allows
+    (``bootstrap_disagreement``), from ``bootstrap_warn_min_observations`` observations (with
+    fewer, the bootstrap's own spread is too uncertain to judge the sigmas by)."""
+    worst = int(np.argmax(boot["ratio"]))
+    ratio = float(boot["ratio"][worst])
+    if ratio <= cfg.bootstrap_disagreement or n_observations < cfg.bootstrap_warn_min_observations:
+        return []
+    return [
+        Check(
+            "bootstrap-disagrees",
+            WARN,
+            f"the observations disagree more than their noise explains: resampling them moves "
+            f"{AXIS_NAMES[worst]} {ratio:.1f}x its sigma. Some frame's mask or points are off "
+            "(see the per-observation residuals); the sigmas may be optimistic",
+        )
+    ]
+
+
+def model_error_checks(model: dict[str, Any] | None, cfg: QualityConfig) -> list[Check]:
+    """Warn about model errors the data show (estimated at the result beyond
+    ``model_error_warn_sigma`` sigmas and beyond the smallest size worth a warning): masks drawn
+    too wide or narrow, one frame's mask shifted or grown, a lidar range offset. The sigmas
+    already allow for errors of the configured size; these are larger or certain."""
+    if not model:
+        return []
+    k = cfg.model_error_warn_sigma
+
+    def seen(value_sigma: list[float], floor: float) -> bool:
+        v, sd = value_sigma
+        return sd > 0 and abs(v) > k * sd and abs(v) > floor
+
+    out = []
+    g = model["global"]
+    if seen(g["mask_dilation_px"], cfg.model_error_warn_px):
+        v = g["mask_dilation_px"][0]
+        out.append(
+            Check(
+                "mask-bias",
+                WARN,
+                f"every mask is drawn {abs(v):.1f} px {'wider' if v > 0 else 'narrower'} than the "
+                "lidar sees the objects (a segmenter's habit, or lidar returns that widen "
+                "objects): the result absorbs part of it. Check the segmentation's outlines",
+            )
+        )
+    if seen(g["range_bias_m"], cfg.model_error_warn_m):
+        v = g["range_bias_m"][0]
+        out.append(
+            Check(
+                "range-bias",
+                WARN,
+                f"the lidar ranges look offset by {100 * v:+.1f} cm (objects at every distance "
+                "fit better so): check the lidar's range calibration",
+            )
+        )
+    odd = []
+    for label, e in model["observations"].items():
+        shift = float(np.hypot(e["du_px"][0], e["dv_px"][0]))
+        sd = float(np.hypot(e["du_px"][1], e["dv_px"][1])) / np.sqrt(2.0)
+        parts = []
+        if sd > 0 and shift > k * sd and shift > cfg.model_error_warn_px:
+            parts.append(f"shifted by ({e['du_px'][0]:+.1f}, {e['dv_px'][0]:+.1f}) px")
+        if seen(e["dilation_px"], cfg.model_error_warn_px):
+            parts.append(f"outline {e['dilation_px'][0]:+.1f} px")
+        if parts:
+            odd.append(f"{label} ({', '.join(parts)})")
+    if odd:
+        out.append(
+            Check(
+                "mask-offset",
+                WARN,
+                f"masks that disagree with their lidar silhouettes: {_labels(odd)}. A "
+                "segmentation error, or lidar and camera not in sync while the object moved: "
+                "check or drop those frames",
+            )
+        )
+    return out
+
+
+__all__ = [
+    "FAIL",
+    "INFO",
+    "WARN",
+    "Check",
+    "bootstrap_check",
+    "data_checks",
+    "geometry_warnings",
+    "minimum_check",
+    "model_error_checks",
+    "result_checks",
+    "verdict_of",
+]

@@ -1,0 +1,143 @@
+"""Robust Levenberg-Marquardt on T_cam_lidar, and the robust kernels it weighs residuals with.
+
+The solver sees only a :class:`~icpnp.residuals.problem.Problem` (residuals in sigmas and their
+Jacobian wrt the left perturbation) and a kernel; it knows nothing of masks or lidars.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.config import ObjectiveConfig, SolverConfig
+from icpnp.config.calibration import Loss
+from icpnp.geometry import left_perturb
+from icpnp.residuals import Problem
+
+FloatArray = NDArray[np.float64]
+
+
+class RobustKernel(Protocol):
+    """A robust loss rho(r) of normalised residuals, used by IRLS."""
+
+    @property
+    def name(self) -> str:
+        """The loss's name (``huber``, ``cauchy``)."""
+        ...
+
+    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+        """IRLS weights (K,) and the total robust cost sum rho(r_i)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Huber:
+    """Quadratic within k sigmas, linear beyond (convex: used where far from the answer)."""
+
+    k: float
+    name: str = "huber"
+
+    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+        a = np.abs(r)
+        w = np.where(a <= self.k, 1.0, self.k / np.maximum(a, 1e-12))
+        cost = np.where(a <= self.k, 0.5 * r * r, self.k * a - 0.5 * self.k * self.k)
+        return w, float(cost.sum())
+
+
+@dataclass(frozen=True)
+class Cauchy:
+    """k^2/2 log(1 + (r/k)^2), redescending: a residual far beyond k barely counts
+    (self-occlusion and segmentation blunders should not bend the answer)."""
+
+    k: float
+    name: str = "cauchy"
+
+    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+        q = (np.abs(r) / self.k) ** 2
+        return 1.0 / (1.0 + q), float((0.5 * self.k * self.k * np.log1p(q)).sum())
+
+
+def kernel(name: Loss, k: float) -> RobustKernel:
+    """The kernel of a configured loss name (``huber`` or ``cauchy``) at scale k (sigmas)."""
+    return Cauchy(k) if name == "cauchy" else Huber(k)
+
+
+def coarse_kernel(cfg: ObjectiveConfig) -> RobustKernel:
+    """Huber at the configured scale: the far-from-the-answer stages."""
+    return Huber(cfg.huber_k)
+
+
+def fine_kernel(cfg: ObjectiveConfig) -> RobustKernel:
+    """The configured final loss (Cauchy by default): the last stage and the covariance."""
+    return kernel(cfg.fine_loss, cfg.huber_k)
+
+
+@dataclass
+class LMResult:
+    """Outcome of :func:`levenberg_marquardt`: the estimate, its robust cost, the iterations run,
+    whether it stopped at a minimum, the cost per iteration and the final Gauss-Newton matrix
+    (6, 6)."""
+
+    T_cam_lidar: FloatArray
+    cost: float
+    iterations: int
+    converged: bool
+    history: list[float]
+    hessian: FloatArray
+
+
+def levenberg_marquardt(
+    problem: Problem,
+    T0: FloatArray,
+    robust: RobustKernel,
+    max_iterations: int,
+    solver: SolverConfig,
+) -> LMResult:
+    """Robust (IRLS) Levenberg-Marquardt on the left perturbation of T_cam_lidar, from T0.
+
+    Converged when a step is below the solver's tolerances, the relative cost decrease is
+    negligible, or no downhill step exists (a local minimum). ``max_iterations = 0`` only
+    evaluates the cost at T0 (used to score an estimate).
+    """
+    tol_rot, tol_trans = np.radians(solver.tol_rotation_deg), solver.tol_translation_m
+    T = np.asarray(T0, dtype=float).copy()
+    lin = problem.linearize(T)
+    w, cost = robust.weights(lin.r)
+    lam = 1e-3
+    history = [cost]
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
+        H = lin.J.T @ (w[:, None] * lin.J)
+        g = lin.J.T @ (w * lin.r)
+        improved = False
+        for _ in range(10):
+            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
+            try:
+                delta = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            T_new = left_perturb(T, delta)
+            lin_new = problem.linearize(T_new)
+            w_new, cost_new = robust.weights(lin_new.r)
+            if cost_new <= cost:
+                improved = True
+                break
+            lam *= 4.0
+        if not improved:
+            converged = True  # no downhill step exists at this damping: a (local) minimum
+            break
+        small = np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans
+        rel = (cost - cost_new) / max(cost, 1e-12)
+        T, lin, w, cost = T_new, lin_new, w_new, cost_new
+        history.append(cost)
+        lam = max(lam / 3.0, 1e-9)
+        if small or rel < 1e-10:
+            converged = True
+            break
+    H = lin.J.T @ (w[:, None] * lin.J)
+    return LMResult(T, cost, it, converged, history, H)

@@ -1,0 +1,175 @@
+"""The edge term: the lidar silhouette's virtual boundary points must lie ON the mask outline.
+
+Each virtual point (half-way between the last beam that hit the object and the first that
+missed, see :mod:`icpnp.silhouette`) is looked up in its mask's signed distance field; the
+distance is the residual, two-sided, so the footprint can neither shrink into the mask nor swell
+past it for free. This is the unbiased core of the default objective (it removes the paper's
+Closest drift).
+
+Its standard deviation has two parts: the mask's outline noise (``mask_sigma_px``) and the
+sampling error of the edge, where the outline falls inside the beam gap, gap / sqrt(12) in
+pixels. The sampling error depends on the estimate (the gap's size in the image), so it is an
+explicit input: :func:`edge_sampling_px` computes it at a chosen T and a term is built with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icpnp.camera import Camera
+from icpnp.config import ObjectiveConfig
+from icpnp.geometry import transform_points
+from icpnp.observations import Observation
+from icpnp.residuals.base import EDGE, INVALID_RESIDUAL, Rows, sample_fields, scatter_nuisances
+from icpnp.silhouette import TOP
+
+FloatArray = NDArray[np.float64]
+
+CORRELATION_COLUMNS = 8.0
+"""Correlation length of top/bottom edge errors along a ring, in columns."""
+CORRELATION_RINGS = 2.0
+"""Correlation length of left/right edge errors across rings of the same phase, in rings."""
+UNKNOWN_GAP_PX = 4.0
+"""Gap assumed for an edge whose virtual point or anchor does not project."""
+
+
+@dataclass(frozen=True)
+class EdgeGeometry:
+    """The virtual boundary points of all observations, stacked, and how their sampling errors
+    correlate (built once per set of observations).
+
+    Attributes:
+        points_lidar: (M, 3) virtual boundary points. anchor_lidar: (M, 3) the last hits they
+            extend. obs_index: (M,) observation of each.
+        weight: (M,) relative weight (``top_edge_weight`` for top edges, else 1).
+        prev: (M,) the previous edge of the same sampling group (-1: none).
+        rho: (M,) correlation of the sampling error with that previous edge.
+    """
+
+    points_lidar: FloatArray
+    anchor_lidar: FloatArray
+    obs_index: NDArray[np.int64]
+    weight: FloatArray
+    prev: NDArray[np.int64]
+    rho: FloatArray
+
+    @classmethod
+    def from_observations(
+        cls, observations: list[Observation], top_edge_weight: float
+    ) -> EdgeGeometry:
+        sil = [o.silhouette for o in observations]
+        n = sum(len(s) for s in sil)
+        if n == 0:
+            z3, z = np.zeros((0, 3)), np.zeros(0)
+            zi = np.zeros(0, np.int64)
+            return cls(z3, z3, zi, z, zi, z)
+        obs_index = np.concatenate([np.full(len(s), i, np.int64) for i, s in enumerate(sil)])
+        kind = np.concatenate([s.kind for s in sil])
+        # edges that share a sampling error: one group id per (observation, silhouette group)
+        keys = np.stack([obs_index, np.concatenate([s.group for s in sil])], 1)
+        _, group = np.unique(keys, axis=0, return_inverse=True)
+        prev, rho = _neighbours(group.reshape(-1), np.concatenate([s.position for s in sil]), kind)
+        return cls(
+            points_lidar=np.concatenate([s.points_lidar for s in sil]),
+            anchor_lidar=np.concatenate([s.anchor_lidar for s in sil]),
+            obs_index=obs_index,
+            weight=np.where(kind == TOP, top_edge_weight, 1.0),
+            prev=prev,
+            rho=rho,
+        )
+
+    def __len__(self) -> int:
+        return len(self.points_lidar)
+
+
+def edge_sampling_px(geometry: EdgeGeometry, camera: Camera, T_cam_lidar: FloatArray) -> FloatArray:
+    """One-sigma sampling error (M,) of each edge under T_cam_lidar, pixels: gap / sqrt(12), the
+    gap being twice the image distance between the virtual point and its anchor."""
+    uq, okq = camera.project(transform_points(T_cam_lidar, geometry.points_lidar))
+    ua, oka = camera.project(transform_points(T_cam_lidar, geometry.anchor_lidar))
+    gap = 2.0 * np.linalg.norm(uq - ua, axis=1)
+    gap = np.where(okq & oka & np.isfinite(gap), gap, UNKNOWN_GAP_PX)
+    return np.asarray(gap / np.sqrt(12.0))
+
+
+class EdgeTerm:
+    """Signed distance of the virtual boundary points to the mask outline, whitened."""
+
+    kind = EDGE
+    in_covariance = True
+
+    def __init__(
+        self,
+        observations: list[Observation],
+        camera: Camera,
+        cfg: ObjectiveConfig,
+        geometry: EdgeGeometry,
+        sampling_px: FloatArray,
+    ) -> None:
+        """Args: sampling_px (M,): each edge's sampling error, from :func:`edge_sampling_px`."""
+        self.obs, self.camera, self.geometry = observations, camera, geometry
+        w = geometry.weight * cfg.edge_weight
+        var = cfg.mask_sigma_px**2 + sampling_px**2
+        self.sigma = np.sqrt(var) / np.sqrt(np.maximum(w, 1e-12))
+        # the share of an edge's variance that is sampling error, which neighbours share
+        self.rho = geometry.rho * (sampling_px**2 / var)
+
+    def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
+        g = self.geometry
+        s = sample_fields(self.obs, self.camera, g.points_lidar, g.obs_index, T_cam_lidar, jacobian)
+        r, Jw = self._whiten(s.d, s.Jd, s.valid & ~s.cut)
+        r = np.where(s.valid, r, INVALID_RESIDUAL)
+        return Rows(r, Jw, int((~s.valid).sum()))
+
+    def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
+        """d(r)/d(model errors) (M, :func:`~icpnp.residuals.base.n_nuisances`), whitened like
+        the residuals."""
+        g = self.geometry
+        s = sample_fields(
+            self.obs, self.camera, g.points_lidar, g.obs_index, T_cam_lidar, False, True
+        )
+        assert s.Jn is not None
+        _, Jw = self._whiten(
+            s.d, scatter_nuisances(s.Jn, g.obs_index, len(self.obs)), s.valid & ~s.cut
+        )
+        assert Jw is not None
+        return Jw
+
+    def _whiten(
+        self, d: FloatArray, Jd: FloatArray | None, usable: NDArray[np.bool_]
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """Whiten residuals whose sampling errors correlate along their group.
+
+        Neighbours in a group (tops of adjacent columns of one ring; left ends of adjacent rings
+        that fire at the same azimuth) sample the same stretch of outline with the same phase, so
+        their errors correlate, decaying with distance along the group: an AR(1) model, whitened
+        as (r_j / s_j - rho_j r_prev / s_prev) / sqrt(1 - rho_j^2).
+        """
+        prev = np.maximum(self.geometry.prev, 0)
+        z = np.where(usable, d / self.sigma, 0.0)
+        has = (self.geometry.prev >= 0) & usable & usable[prev]
+        rho = np.where(has, self.rho, 0.0)
+        norm = 1.0 / np.sqrt(1.0 - rho * rho)
+        r = (z - rho * z[prev]) * norm
+        if Jd is None:
+            return r, None
+        Jz = np.where(usable[:, None], Jd / self.sigma[:, None], 0.0)
+        return r, (Jz - rho[:, None] * Jz[prev]) * norm[:, None]
+
+
+def _neighbours(
+    group: NDArray[np.int64], position: FloatArray, kind: NDArray[np.int8]
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """Previous edge (-1 if first) in each group along ``position``, and the correlation with it."""
+    order = np.lexsort((position, group))
+    prev = np.full(len(group), -1, dtype=np.int64)
+    if len(order) > 1:
+        same = group[order[1:]] == group[order[:-1]]
+        prev[order[1:][same]] = order[:-1][same]
+    gap = np.abs(position - position[np.maximum(prev, 0)])
+    length = np.where(kind >= TOP, CORRELATION_COLUMNS, CORRELATION_RINGS)
+    rho = np.where(prev >= 0, np.exp(-gap / length), 0.0)
+    return prev, np.minimum(rho, 0.98)

@@ -28,7 +28,7 @@ from icpnp.camera import Camera
 from icpnp.dataset import READERS, ReadOptions, load_dataset, write_folder
 from icpnp.dataset.camera_info import write_camera_info
 from icpnp.dataset.images import to_uint8
-from icpnp.dataset.readers.rosbag import looks_like_rosbag, read_rosbag
+from icpnp.dataset.readers.rosbag import is_rectified_topic, looks_like_rosbag, read_rosbag
 from icpnp.dataset.readers.rosmsg import (
     IMAGE_ENCODINGS,
     camera_from_info,
@@ -473,6 +473,45 @@ def test_camera_info_models(model, D, store):
     msg.distortion_model = "kannala"
     with pytest.raises(DatasetError, match="m: unknown distortion_model 'kannala'"):
         camera_from_info(msg, "m")
+
+
+@pytest.mark.parametrize("store", [Stores.ROS1_NOETIC, Stores.ROS2_HUMBLE])
+def test_rectified_image_topics_use_the_projection_matrix(store):
+    """image_proc's image_rect is undistorted and rectified: its camera is P, not K and D."""
+    ts = get_typestore(store)
+    ros1 = store == Stores.ROS1_NOETIC
+    T = ts.types
+    K = np.array([610.0, 0.0, 321.5, 0.0, 612.0, 238.25, 0.0, 0.0, 1.0])
+    P = np.array([580.0, 0.0, 318.0, 0.0, 0.0, 580.0, 240.5, 0.0, 0.0, 0.0, 1.0, 0.0])
+    arrays = {"d": np.array([-0.3, 0.1, 0.0, 0.0, 0.0]), "k": K, "r": np.eye(3).reshape(-1)}
+    msg = T["sensor_msgs/msg/CameraInfo"](
+        header=T["std_msgs/msg/Header"](
+            **({"seq": 1} if ros1 else {}),
+            stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0),
+            frame_id="cam",
+        ),
+        height=480,
+        width=640,
+        distortion_model="plumb_bob",
+        **{(k.upper() if ros1 else k): v for k, v in (arrays | {"p": P}).items()},
+        binning_x=0,
+        binning_y=0,
+        roi=T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
+    )
+    raw = camera_from_info(msg, "m")
+    rect = camera_from_info(msg, "m", rectified=True)
+    assert raw.distortion_model == "plumb_bob" and np.array_equal(raw.K, K.reshape(3, 3))
+    assert rect.distortion_model == "none"
+    assert np.array_equal(rect.K, P.reshape(3, 4)[:, :3])
+    assert is_rectified_topic("/camera/color/image_rect_color")
+    assert is_rectified_topic("/cam/image_rect/compressed")
+    assert not is_rectified_topic("/camera/color/image_raw")
+    assert not is_rectified_topic("/camera/image_rectangles")
+    setattr(msg, "P" if ros1 else "p", np.zeros(12))
+    with pytest.raises(DatasetError, match="CameraInfo P is all zero"):
+        camera_from_info(msg, "m", rectified=True)
 
 
 def test_masks_from_pixels():

@@ -276,7 +276,18 @@ def _camera(index: _Index, topics: _Topics, opts: ReadOptions, bag: Path) -> Cam
             f"{bag}: topic {topics.info} has no message; give the intrinsics as a camera_info "
             "YAML (--camera)"
         )
-    return camera_from_info(index.first_info, f"{bag}:{topics.info}")
+    rectified = is_rectified_topic(topics.image)
+    if rectified:
+        log.info(
+            "%s: rectified images: intrinsics from CameraInfo's P, no distortion", topics.image
+        )
+    return camera_from_info(index.first_info, f"{bag}:{topics.info}", rectified=rectified)
+
+
+def is_rectified_topic(topic: str) -> bool:
+    """An image_proc output (``image_rect``, ``image_rect_color``, ...): already undistorted and
+    rectified, so CameraInfo's P (not K and D) describes it."""
+    return any(p == "image_rect" or p.startswith("image_rect_") for p in topic.split("/"))
 
 
 def _times(index: _Index, topics: _Topics, bag: Path) -> dict[str, NDArray[np.int64]]:

@@ -238,15 +238,26 @@ def _field(msg: Any, ros2: str, ros1: str) -> Any:
     return getattr(msg, ros2) if hasattr(msg, ros2) else getattr(msg, ros1)
 
 
-def camera_from_info(msg: Any, where: str) -> Camera:
+def camera_from_info(msg: Any, where: str, rectified: bool = False) -> Camera:
     """A sensor_msgs/CameraInfo as a :class:`Camera` (K, D, distortion model, image size).
 
+    ``rectified``: the images are image_proc's rectified output; their camera is P's left 3x3
+    (fx', fy', cx', cy') without distortion, as the CameraInfo message defines it.
+
     Raises:
-        DatasetError: an all-zero K (an uncalibrated camera: give a camera_info YAML instead),
-            a zero image size, or intrinsics :class:`Camera` rejects.
+        DatasetError: an all-zero K (or P, rectified) (an uncalibrated camera: give a
+            camera_info YAML instead), a zero image size, or intrinsics :class:`Camera` rejects.
     """
     K = np.asarray(_field(msg, "k", "K"), dtype=float).reshape(-1)
     D = tuple(float(x) for x in np.asarray(_field(msg, "d", "D"), dtype=float).reshape(-1))
+    if rectified:
+        P = np.asarray(_field(msg, "p", "P"), dtype=float).reshape(-1)
+        if P.size != 12 or not P.any():
+            raise DatasetError(
+                f"{where}: CameraInfo P is all zero, so rectified images have no intrinsics; "
+                "give them as a camera_info YAML (--camera)"
+            )
+        K, D = P.reshape(3, 4)[:, :3].reshape(-1), ()
     if K.size != 9 or not K.any():
         raise DatasetError(
             f"{where}: CameraInfo K is all zero (the camera was not calibrated); give the "
@@ -255,7 +266,9 @@ def camera_from_info(msg: Any, where: str) -> Camera:
     width, height = int(msg.width), int(msg.height)
     if width <= 0 or height <= 0:
         raise DatasetError(f"{where}: CameraInfo image size is {width}x{height}")
-    model = str(msg.distortion_model) or ("plumb_bob" if any(D) else "none")
+    model = (
+        "none" if rectified else str(msg.distortion_model) or ("plumb_bob" if any(D) else "none")
+    )
     name = str(getattr(msg.header, "frame_id", "") or "camera")
     try:
         return Camera(width, height, K.reshape(3, 3), model, D, name=name)

@@ -19,6 +19,7 @@ import pytest
 
 from icpnp.dataset.images import image_size_of
 from icpnp.dataset.masks.boxes import read_boxes_json
+from icpnp.errors import DatasetError
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures" / "boxes"
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -113,17 +114,31 @@ def test_names(fname: str) -> None:
 
 
 @pytest.mark.parametrize("fname", sorted(SETS))
-def test_readable_by_icpnp_without_the_extra_keys(tmp_path: Path, fname: str) -> None:
-    """Stripped to the keys read_boxes_json takes today, every box passes icpnp's own checks
-    (names, x_min < x_max, no duplicate in a frame)."""
-    stripped = {
-        stem: [{"name": b["name"], "box_px": b["box_px"]} for b in boxes]
-        for stem, boxes in _load(fname).items()
-    }
-    path = tmp_path / fname
-    path.write_text(json.dumps(stripped))
-    read = read_boxes_json(path)
-    assert sum(map(len, read.values())) == sum(map(len, stripped.values()))
+def test_readable_by_icpnp_with_every_key(fname: str) -> None:
+    """icpnp reads the fixtures as they are, optional keys included (class, truncated,
+    occluded, note)."""
+    read = read_boxes_json(FIXTURES / fname)
+    raw = _load(fname)
+    assert sum(map(len, read.values())) == sum(map(len, raw.values()))
+    for stem, boxes in raw.items():
+        by_name = {b.name: b for b in read.get(stem, [])}
+        for b in boxes:
+            got = by_name[b["name"]]
+            assert got.kind == b["class"] and got.truncated == b["truncated"]
+            assert got.occluded == b["occluded"]
+
+
+def test_box_json_rejects_unknown_and_bad_optional_keys(tmp_path: Path) -> None:
+    for entry, needle in (
+        ({"name": "a", "box_px": [0, 0, 5, 5], "colour": "red"}, "unknown: colour"),
+        ({"name": "a", "box_px": [0, 0, 5, 5], "truncated": "yes"}, "truncated must be"),
+        ({"name": "a", "box_px": [0, 0, 5, 5], "occluded": "half"}, "occluded must be"),
+        ({"name": "a", "box_px": [0, 0, 5, 5], "score": "high"}, "score must be"),
+    ):
+        path = tmp_path / "b.json"
+        path.write_text(json.dumps({"f": [entry]}))
+        with pytest.raises(DatasetError, match=needle):
+            read_boxes_json(path)
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is not present")

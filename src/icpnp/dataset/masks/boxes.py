@@ -3,6 +3,9 @@
 Most detectors give boxes, not masks. Three box formats are read:
 
 * icpnp JSON: ``{"<stem>": [{"name": "car", "box_px": [x_min, y_min, x_max, y_max]}, ...]}``;
+  optional keys per box: ``class`` (text), ``truncated`` (true/false: the object is cut by the
+  image border), ``occluded`` (``none``, ``partly``, ``mostly``), ``score`` (a detector's
+  confidence) and ``note`` (ignored);
 * icpnp text: one box a line, ``<stem> <name> <x_min> <y_min> <x_max> <y_max>`` (blank lines
   and lines starting with ``#`` are ignored);
 * a KITTI ``label_2`` folder: ``<stem>.txt`` with KITTI's 15 (or 16, with a score) fields a line;
@@ -59,11 +62,19 @@ class Box:
         name: the object's name (the mask's key in :attr:`Frame.masks`).
         box_px: (x_min, y_min, x_max, y_max), pixels.
         source: the file it was read from (for messages).
+        kind: the object's class when the file gives one (``car``, ``Pedestrian``, ...).
+        truncated: the object is cut by the image border (None: not said).
+        occluded: ``none``, ``partly`` or ``mostly`` (None: not said).
+        score: a detector's confidence (None: not given).
     """
 
     name: str
     box_px: tuple[float, float, float, float]
     source: Path
+    kind: str | None = None
+    truncated: bool | None = None
+    occluded: str | None = None
+    score: float | None = None
 
 
 def _box(values: object, name: str, source: Path, where: str) -> Box:
@@ -81,6 +92,43 @@ def _box(values: object, name: str, source: Path, where: str) -> Box:
     if not name or len(name.split()) != 1 or "/" in name or "\\" in name:
         raise DatasetError(f"{source}: {where}: bad object name {name!r} (no spaces or slashes)")
     return Box(name, (x0, y0, x1, y1), source)
+
+
+OPTIONAL_KEYS = ("class", "truncated", "occluded", "score", "note")
+OCCLUSION = ("none", "partly", "mostly")
+
+
+def _json_box(entry: dict[str, object], source: Path, where: str) -> Box:
+    """One entry of an icpnp JSON box file, its optional keys checked."""
+    extra = set(entry) - {"name", "box_px", *OPTIONAL_KEYS}
+    if "name" not in entry or "box_px" not in entry or extra:
+        unknown = f" (unknown: {', '.join(sorted(map(str, extra)))})" if extra else ""
+        raise DatasetError(
+            f"{source}: {where}: expected {{'name': ..., 'box_px': [4]}} and optionally "
+            f"{', '.join(OPTIONAL_KEYS)}{unknown}"
+        )
+    box = _box(entry["box_px"], str(entry["name"]), source, where)
+    kind, truncated = entry.get("class"), entry.get("truncated")
+    occluded, score = entry.get("occluded"), entry.get("score")
+    if kind is not None and not isinstance(kind, str):
+        raise DatasetError(f"{source}: {where}: class must be text, got {kind!r}")
+    if truncated is not None and not isinstance(truncated, bool):
+        raise DatasetError(f"{source}: {where}: truncated must be true or false")
+    if occluded is not None and occluded not in OCCLUSION:
+        raise DatasetError(f"{source}: {where}: occluded must be one of {', '.join(OCCLUSION)}")
+    if score is not None and (
+        isinstance(score, bool) or not isinstance(score, (int, float)) or not np.isfinite(score)
+    ):
+        raise DatasetError(f"{source}: {where}: score must be a number")
+    return Box(
+        box.name,
+        box.box_px,
+        source,
+        kind,
+        truncated,
+        occluded,
+        None if score is None else float(score),
+    )
 
 
 def _add(out: dict[str, list[Box]], stem: str, box: Box, where: str) -> None:
@@ -106,9 +154,9 @@ def read_boxes_json(path: Path) -> dict[str, list[Box]]:
             raise DatasetError(f"{path}: frame '{stem}': expected a list of boxes")
         for k, entry in enumerate(entries):
             where = f"frame '{stem}' box {k}"
-            if not isinstance(entry, dict) or set(entry) != {"name", "box_px"}:
+            if not isinstance(entry, dict):
                 raise DatasetError(f"{path}: {where}: expected {{'name': ..., 'box_px': [4]}}")
-            _add(out, str(stem), _box(entry["box_px"], str(entry["name"]), path, where), where)
+            _add(out, str(stem), _json_box(entry, path, where), where)
     return out
 
 

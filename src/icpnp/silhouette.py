@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.rings import fit_lines, nearest_line, recover_scan_lines
 
 log = logging.getLogger(__name__)
 
@@ -31,7 +32,9 @@ IntArray = NDArray[np.int64]
 
 LEFT, RIGHT, TOP, BOTTOM = 0, 1, 2, 3
 RING_GAP_RAD = float(np.radians(0.08))
-"""Elevation gap that separates two rings when a cloud has no ring field."""
+"""Elevation gap that separates two rings in :func:`cluster_rings`, the last resort for a cloud
+whose scan lines :func:`icpnp.rings.recover_scan_lines` cannot find (it finds one "ring" per
+0.08 degrees of any smooth surface, so only tiny or synthetic clouds should reach it)."""
 SAME_PHASE_COLUMNS = 0.15
 """Beams whose firing azimuths agree within this fraction of a column share edge errors."""
 DEFAULT_STEP_RAD = float(np.radians(0.2))
@@ -41,43 +44,77 @@ DEFAULT_STEP_RAD = float(np.radians(0.2))
 class ScanGeometry:
     """How the lidar samples the scene.
 
+    A beam (scan line) is a cone from its own origin, ``heights_m`` above the lidar origin:
+    ``z = h + rho tan(e)`` (rho = horizontal range). Real multi-laser heads fire from offset
+    origins (the HDL-64E's lasers ~0.15-0.25 m above the origin KITTI's points are given in),
+    which the elevation seen from the lidar origin does not show.
+
     Attributes:
-        elevations_rad: (B,) beam elevations, ascending, radians.
+        elevations_rad: (B,) beam elevations, ascending, radians (seen from each beam's origin).
         azimuth_step_rad: angle between two columns, radians.
         phase_rad: (B,) each beam's firing azimuth modulo the step, radians (NaN when unknown).
+        heights_m: (B,) each beam's origin height above the lidar origin, metres; None = 0.
+        ring_ids: (B,) the ring field value of each beam, when the scan had a ring field (then
+            :func:`object_beams` maps ring values exactly); None otherwise.
     """
 
     elevations_rad: FloatArray
     azimuth_step_rad: float
     phase_rad: FloatArray
+    heights_m: FloatArray | None = None
+    ring_ids: IntArray | None = None
+
+    @property
+    def heights(self) -> FloatArray:
+        """(B,) beam origin heights, metres (zeros when not known)."""
+        if self.heights_m is None:
+            return np.zeros(len(self.elevations_rad))
+        return self.heights_m
 
     @classmethod
     def from_cloud(cls, cloud: PointCloud) -> ScanGeometry:
-        """Estimate from a whole scan: ring field if present, else elevation clusters."""
+        """Estimate from a whole scan: its ring field if present, else the scan lines recovered
+        from the point order or the elevations (:func:`icpnp.rings.recover_scan_lines`), else
+        (no line structure found) elevation clusters split at :data:`RING_GAP_RAD`."""
         p = cloud.points
         if len(p) < 10:
             return cls(np.zeros(0), DEFAULT_STEP_RAD, np.zeros(0))
-        el = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
-        az = np.arctan2(p[:, 1], p[:, 0])
         ring = cloud.field("ring")
-        labels = ring.astype(np.int64) if ring is not None else cluster_rings(el)
-        # one sort by (ring, azimuth) serves the per-ring medians, steps and phases
-        order = np.lexsort((az, labels))
-        lab, a_s = labels[order], az[order]
-        starts = np.r_[0, np.nonzero(lab[1:] != lab[:-1])[0] + 1]
-        counts = np.diff(np.r_[starts, len(order)])
-        e_ord = el[order]
-        elev = np.array(
-            [np.median(e_ord[s0 : s0 + n]) for s0, n in zip(starts, counts, strict=True)]
-        )
-        same = lab[1:] == lab[:-1]
-        d = np.diff(a_s)[same]
-        d = d[d > 1e-7]
-        step = float(np.median(d)) if len(d) else DEFAULT_STEP_RAD
+        if ring is not None:
+            return cls.from_labels(p, ring.astype(np.int64), keep_ids=True)
+        lines = recover_scan_lines(p)
+        if lines is None:
+            el = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
+            return cls.from_labels(p, cluster_rings(el))
+        return cls.from_labels(p, lines.ring)
+
+    @classmethod
+    def from_labels(
+        cls, points: FloatArray, labels: IntArray, keep_ids: bool = False
+    ) -> ScanGeometry:
+        """The geometry of a scan whose points carry beam labels.
+
+        Args:
+            points: (N, 3) the whole scan, lidar frame, metres.
+            labels: (N,) any integer beam label per point (ring ids need not be ordered by
+                elevation); negative = unknown, ignored.
+            keep_ids: store the label of each beam as :attr:`ring_ids`.
+        """
+        p = np.asarray(points, dtype=float)
+        use = labels >= 0
+        p, labels = p[use], labels[use]
+        if len(p) < 3:
+            return cls(np.zeros(0), DEFAULT_STEP_RAD, np.zeros(0))
+        ids, dense = np.unique(labels, return_inverse=True)
+        dense = dense.reshape(-1).astype(np.int64)
+        n = len(ids)
+        elev, height = fit_lines(p, dense, n)
+        az = np.arctan2(p[:, 1], p[:, 0])
+        step = _azimuth_step(az, dense, n)
         z = np.exp(2j * np.pi * az / step)
-        ring_of = np.searchsorted(lab[starts], labels)
-        zsum = np.bincount(ring_of, weights=z.real, minlength=len(starts)) + 1j * np.bincount(
-            ring_of, weights=z.imag, minlength=len(starts)
+        counts = np.bincount(dense, minlength=n)
+        zsum = np.bincount(dense, z.real, minlength=n) + 1j * np.bincount(
+            dense, z.imag, minlength=n
         )
         zmean = zsum / np.maximum(counts, 1)
         phase = np.where(
@@ -85,12 +122,32 @@ class ScanGeometry:
             (np.angle(zmean) / (2 * np.pi)) % 1.0 * step,
             np.nan,
         )
-        srt = np.argsort(elev)
-        return cls(elev[srt], step, phase[srt])
+        ok = np.isfinite(elev)
+        srt = np.nonzero(ok)[0][np.argsort(elev[ok])]
+        return cls(
+            elev[srt],
+            step,
+            phase[srt],
+            height[srt],
+            ids[srt].astype(np.int64) if keep_ids else None,
+        )
+
+
+def _azimuth_step(az: FloatArray, beam: IntArray, n_beams: int) -> float:
+    """Median azimuth difference between neighbouring points of one beam, radians."""
+    order = np.lexsort((az, beam))
+    same = beam[order][1:] == beam[order][:-1]
+    d = np.diff(az[order])[same]
+    d = d[d > 1e-7]
+    return float(np.median(d)) if len(d) else DEFAULT_STEP_RAD
 
 
 def cluster_rings(elevation_rad: FloatArray, gap_rad: float = RING_GAP_RAD) -> IntArray:
-    """Ring label per point from elevations alone (split where sorted elevations jump by > gap)."""
+    """Ring label per point from elevations alone (split where sorted elevations jump by > gap).
+
+    The last resort of :meth:`ScanGeometry.from_cloud`: on a real scan it splits one scan line
+    into many wherever a surface spans elevations continuously; use
+    :func:`icpnp.rings.recover_scan_lines`."""
     order = np.argsort(elevation_rad)
     jumps = np.diff(elevation_rad[order]) > gap_rad
     labels_sorted = np.concatenate([[0], np.cumsum(jumps)])
@@ -158,19 +215,34 @@ def _direction(az: FloatArray, el: FloatArray) -> FloatArray:
 def object_beams(
     points: FloatArray, ring_field: NDArray | None, geometry: ScanGeometry
 ) -> IntArray:
-    """Beam index (into ``geometry.elevations_rad``) of every object point."""
-    el = np.arctan2(points[:, 2], np.hypot(points[:, 0], points[:, 1]))
+    """Beam index (into ``geometry.elevations_rad``) of every object point.
+
+    With a ring field: exact when the geometry knows each beam's ring value (it came from a scan
+    with that field), else each ring value goes to the beam its points fit best. Without one:
+    the beam whose cone (elevation from its own origin height) passes closest to each point.
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
     table = geometry.elevations_rad
     if len(table) == 0:
-        return cluster_rings(el)
-    if ring_field is not None:
-        # ring ids need not be sorted by elevation: map each id through its median elevation
-        out = np.empty(len(points), dtype=np.int64)
-        for r in np.unique(ring_field):
-            sel = ring_field == r
-            out[sel] = int(np.argmin(np.abs(table - np.median(el[sel]))))
-        return out
-    return np.argmin(np.abs(el[:, None] - table[None, :]), axis=1).astype(np.int64)
+        return cluster_rings(np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])))
+    heights = geometry.heights
+    if ring_field is None:
+        return nearest_line(p, table, heights)
+    ring = np.asarray(ring_field).astype(np.int64)
+    out = np.empty(len(p), dtype=np.int64)
+    known = np.zeros(len(p), dtype=bool)
+    if geometry.ring_ids is not None:
+        order = np.argsort(geometry.ring_ids)
+        ids = geometry.ring_ids[order]
+        pos = np.clip(np.searchsorted(ids, ring), 0, len(ids) - 1)
+        known = ids[pos] == ring
+        out[known] = order[pos[known]]
+    # ring values the geometry does not know: each to the beam its points fit best
+    for r in np.unique(ring[~known]):
+        sel = (ring == r) & ~known
+        votes = np.bincount(nearest_line(p[sel], table, heights), minlength=len(table))
+        out[sel] = int(np.argmax(votes))
+    return out
 
 
 def _phase_groups(beams: IntArray, geometry: ScanGeometry) -> dict[int, int]:

@@ -22,8 +22,9 @@ recover it, in this order:
    whose cone passes closest.
 
 Either way each line gets its ``(e, h)`` from a least-squares fit of its points, and a point whose
-elevation is far from its line's cone is left unassigned (-1). Everything is vectorised numpy: a
-120k-point scan takes tens of milliseconds.
+elevation is far from its line's cone is left unassigned (-1). Everything is vectorised numpy.
+Readers of such scans add the result as a ``ring`` field
+(:func:`icpnp.dataset.readers.scanlines.with_scan_lines`).
 """
 
 from __future__ import annotations
@@ -32,8 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from icpnp.dataset.clouds.pointcloud import PointCloud
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -154,26 +153,6 @@ def recover_scan_lines(points: FloatArray) -> ScanLines | None:
     if found is None or not (MIN_LINES <= found.n_lines <= MAX_LINES):
         return None
     return found
-
-
-def with_scan_lines(cloud: PointCloud) -> PointCloud:
-    """The cloud with a ``ring`` field (uint16, 0 = lowest line) recovered by
-    :func:`recover_scan_lines`; unchanged when it has one or none can be recovered.
-
-    Points left unassigned get the nearest line by elevation, so that every point has a ring
-    (a ring field has no "unknown" value)."""
-    if cloud.field("ring") is not None:
-        return cloud
-    lines = recover_scan_lines(cloud.points)
-    if lines is None:
-        return cloud
-    ring = lines.ring.copy()
-    missing = ring < 0
-    if missing.any():
-        ring[missing] = nearest_line(cloud.points[missing], lines.elevation_rad, lines.height_m)
-    fields = dict(cloud.fields)
-    fields["ring"] = ring.astype(np.uint16)
-    return PointCloud(cloud.points, fields)
 
 
 def line_elevation(points: FloatArray, height_m: FloatArray | float) -> FloatArray:

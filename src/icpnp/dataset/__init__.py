@@ -22,8 +22,11 @@ from icpnp.dataset.readers.kitti import (
     read_kitti_object,
     read_kitti_raw,
 )
+from icpnp.dataset.readers.kitti360 import looks_like_kitti360, read_kitti360
+from icpnp.dataset.readers.kitti_odometry import looks_like_kitti_odometry, read_kitti_odometry
 from icpnp.dataset.readers.mmdet3d import looks_like_mmdet3d, read_mmdet3d
 from icpnp.dataset.readers.rosbag import looks_like_rosbag, read_rosbag
+from icpnp.dataset.readers.sustech import looks_like_sustech, read_sustech
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 
@@ -88,6 +91,29 @@ READERS: dict[str, Reader] = {
         "KITTI object folder (velodyne/, image_2/, calib/, label_2/; or one frame's file in it; "
         "or flat <stem>.bin/.png/.txt): one calib for all frames read; masks by GrabCut in the "
         "label_2 boxes unless --masks/--boxes",
+    ),
+    "kitti-odometry": Reader(
+        "kitti-odometry",
+        looks_like_kitti_odometry,
+        lambda p, o: read_kitti_odometry(p, o),
+        "KITTI odometry sequence sequences/SS/ (or its root): calib.txt (P0..P3, Tr) + "
+        "image_K/*.png + velodyne/*.bin + times.txt (--kitti-camera image_02 reads image_2); "
+        "scans are motion compensated; masks from --masks/--boxes",
+    ),
+    "kitti360": Reader(
+        "kitti360",
+        looks_like_kitti360,
+        lambda p, o: read_kitti360(p, o),
+        "KITTI-360 root (calibration/, data_2d_raw/DRIVE/image_00/data_rect, data_3d_raw/DRIVE/"
+        "velodyne_points) or a drive folder: rectified perspective image_00 (or --kitti-camera "
+        "image_01); masks from --masks/--boxes",
+    ),
+    "sustech": Reader(
+        "sustech",
+        looks_like_sustech,
+        lambda p, o: read_sustech(p, o),
+        "SUSTechPOINTS scene (lidar/*.pcd, camera/<cam>/*.jpg, calib/camera/<cam>.json, "
+        "label/*.json): --kitti-camera front (default), left, right...; masks from --masks/--boxes",
     ),
     "mmdet3d": Reader(
         "mmdet3d",

@@ -31,7 +31,10 @@ sources select frames too, and frames that share a calib read together). Without
 
 Both readers read only the frames a given mask source (``--masks``, ``--boxes``) covers (a drive
 has hundreds of scans), at most ``ReadOptions.max_frames`` of them (evenly spaced), and expose
-the reference extrinsic as ``Dataset.T_cam_lidar_reference``.
+the reference extrinsic as ``Dataset.T_cam_lidar_reference``. KITTI's scans have no ring field:
+each scan gets one recovered from its point order (laser by laser; :mod:`icpnp.rings`). Raw
+drives' scans are not motion compensated (:mod:`icpnp.deskew`). A ``timestamps.txt`` line left
+empty (KITTI's missing scans) is a frame without a stamp: line N stays frame N.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ from icpnp.dataset.images import image_size_of, read_image
 from icpnp.dataset.masks.boxes import read_label_2_file
 from icpnp.dataset.masks.sources import masks_from_boxes, select_frames
 from icpnp.dataset.readers.kitti_calib import object_calibration, raw_calibration, split_projection
+from icpnp.dataset.readers.scanlines import with_scan_lines
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import orthonormalize_T
@@ -86,11 +90,12 @@ def _files(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
 
 
 def read_scan(path: Path) -> Frame:
-    """A frame holding one KITTI velodyne scan (no image yet)."""
+    """A frame holding one KITTI velodyne scan (no image yet), with a ``ring`` field recovered
+    from the point order (:func:`icpnp.dataset.readers.scanlines.with_scan_lines`)."""
     cloud = read_point_cloud(path)
     if len(cloud) == 0:
         raise DatasetError(f"{path}: the scan has no valid point")
-    return Frame(path.stem, cloud, sources={"lidar": path})
+    return Frame(path.stem, with_scan_lines(cloud), sources={"lidar": path})
 
 
 def _pick(stems: list[str], options: ReadOptions, only: str | None = None) -> list[str]:
@@ -136,15 +141,21 @@ def parse_timestamp_ns(text: str) -> int | None:
     return seconds * 1_000_000_000 + int((m.group(5) or "0").ljust(9, "0"))
 
 
-def read_timestamps(path: Path) -> list[int]:
-    """The timestamps of a KITTI ``timestamps.txt``, nanoseconds, one per frame index."""
+def read_timestamps(path: Path) -> list[int | None]:
+    """The timestamps of a KITTI ``timestamps.txt``, nanoseconds; line N is frame N (0-based).
+
+    An empty line is a frame without a stamp (None): KITTI leaves the lines of missing scans
+    empty (drive 2011_09_26_0009's velodyne stamps, frames 177-180), and skipping them would
+    shift every later frame's stamp.
+    """
     try:
         lines = path.read_text().splitlines()
     except (OSError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: cannot read the timestamps ({err})") from err
-    out = []
+    out: list[int | None] = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
+            out.append(None)
             continue
         ns = parse_timestamp_ns(line)
         if ns is None:
@@ -155,14 +166,14 @@ def read_timestamps(path: Path) -> list[int]:
     return out
 
 
-def _raw_stamps(drive: Path, cam: str) -> tuple[Path | None, list[int]]:
+def _raw_stamps(drive: Path, cam: str) -> tuple[Path | None, list[int | None]]:
     for p in (drive / cam / "timestamps.txt", drive / "velodyne_points" / "timestamps.txt"):
         if p.is_file():
             return p, read_timestamps(p)
     return None, []
 
 
-def _stamp_of(stem: str, path: Path | None, stamps: list[int]) -> int | None:
+def _stamp_of(stem: str, path: Path | None, stamps: list[int | None]) -> int | None:
     if path is None:
         return None
     if not stem.isdigit() or int(stem) >= len(stamps):

@@ -11,7 +11,8 @@ offset from rectified camera 0), ``lidar2cam`` the lidar -> camera transform (fo
 R0_rect folded in, to rectified camera 0). As for KITTI (:mod:`icpnp.dataset.readers.kitti_calib`),
 ``cam2img = K [I | K^-1 p4]`` gives the pinhole K and the reference extrinsic
 ``T_cam_lidar = [I | K^-1 p4] · lidar2cam``. Scans are float32 records of ``num_pts_feats``
-values (x y z intensity, then ring for nuScenes' ``.pcd.bin``).
+values (x y z intensity, then ring for nuScenes' ``.pcd.bin``); scans without a ring (KITTI's)
+get one recovered from their point order (:mod:`icpnp.rings`).
 
 The camera is ``ReadOptions.kitti_camera`` read as a camera key of the file (``CAM_BACK``,
 ``CAM3``), ``image_0K`` meaning ``CAMK``; the default picks ``CAM_FRONT`` (nuScenes) or ``CAM2``
@@ -43,6 +44,7 @@ from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.images import image_size_of, read_image
 from icpnp.dataset.masks.sources import select_frames
 from icpnp.dataset.readers.kitti_calib import split_projection
+from icpnp.dataset.readers.scanlines import with_scan_lines
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
 from icpnp.errors import DatasetError
 from icpnp.geometry import is_rigid, orthonormalize_T
@@ -205,7 +207,7 @@ def _frame(pkl: Path, sample: dict[str, Any], cam_name: str, image_path: Path) -
         n_values = int(lidar.get("num_pts_feats", 4))
     except (TypeError, ValueError) as err:
         raise DatasetError(f"{pkl}: num_pts_feats is not a number") from err
-    cloud = read_float_records(scan_path, n_values)
+    cloud = with_scan_lines(read_float_records(scan_path, n_values))  # KITTI's: no ring field
     if len(cloud) == 0:
         raise DatasetError(f"{scan_path}: the scan has no valid point")
     stamp = sample.get("timestamp")

@@ -279,3 +279,42 @@ def test_sustech_broken_files(scene_folder: Path) -> None:
     calib.write_text(json.dumps({"extrinsic": [1.0] * 16, "intrinsic": [1.0] * 9}))
     with pytest.raises(DatasetError, match=re.escape(str(calib)) + ".*not a rigid"):
         read_sustech(scene_folder)
+
+
+# --- KITTI raw: OXTS ego motion and sweep timing ----------------------------------------------
+
+
+def test_raw_ego_motion_from_oxts_and_sweep_timing(tmp_path: Path) -> None:
+    from icpnp.dataset.readers.kitti_oxts import OXTS_FIELDS, raw_ego_motion, raw_sweep_timing
+
+    drive = tmp_path / "2011_09_26" / "2011_09_26_drive_0009_sync"
+    (drive / "oxts" / "data").mkdir(parents=True)
+    values = dict.fromkeys(OXTS_FIELDS, 0.0) | {"vf": 10.0, "wu": 0.1}
+    (drive / "oxts" / "data" / "0000000003.txt").write_text(
+        " ".join(f"{values[k]:.6f}" for k in OXTS_FIELDS) + "\n"
+    )
+    (drive.parent / "calib_imu_to_velo.txt").write_text(
+        "calib_time: 25-May-2012 16:47:16\nR: 1 0 0 0 1 0 0 0 1\nT: -0.81 0.32 -0.8\n"
+    )
+    m = raw_ego_motion(drive, "0000000003")
+    # the velodyne sits 0.81 m ahead and 0.32 m right of the IMU: turning adds w x r
+    np.testing.assert_allclose(m.linear_mps, [10.0 + 0.1 * 0.32, 0.1 * 0.81, 0.0], atol=1e-9)
+    np.testing.assert_allclose(m.angular_radps, [0.0, 0.0, 0.1])
+    velo = drive / "velodyne_points"
+    velo.mkdir()
+    for name, offset in (
+        ("timestamps_start", 0),
+        ("timestamps", 51_700_000),
+        ("timestamps_end", 103_400_000),
+    ):
+        lines = ["", "", "", stamp_text(10**18 + offset)]
+        (velo / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    timing = raw_sweep_timing(drive, "0000000003")
+    assert (
+        timing.forward_ns - timing.start_ns == 51_700_000 and abs(timing.sweep_s - 0.1034) < 1e-12
+    )
+    with pytest.raises(DatasetError, match="no stamp for frame '0000000001'"):
+        raw_sweep_timing(drive, "0000000001")  # an empty line: a missing scan
+    (drive / "oxts" / "data" / "0000000003.txt").write_text("1 2 3\n")
+    with pytest.raises(DatasetError, match="3 values, an OXTS packet has 30"):
+        raw_ego_motion(drive, "0000000003")

@@ -9,13 +9,8 @@ import pytest
 
 from hdl64e import ELEVATIONS_DEG, HEIGHTS_M, hdl64e_scan, street
 from icpnp.dataset.clouds.pointcloud import PointCloud
-from icpnp.rings import (
-    gaps_to_neighbours,
-    line_spread,
-    nearest_line,
-    recover_scan_lines,
-    with_scan_lines,
-)
+from icpnp.dataset.readers.scanlines import with_scan_lines
+from icpnp.rings import gaps_to_neighbours, line_spread, nearest_line, recover_scan_lines
 from icpnp.silhouette import ScanGeometry, object_beams
 
 

@@ -94,7 +94,7 @@ unassigned (-1)."""
 MAX_SPREAD_GAP = 0.25
 """Rows of the point order that are not stored by elevation are lines when the median line's
 elevation spread (1.48 MAD) is below this fraction of the median gap between lines."""
-FIT_POINTS = 30_000
+FIT_POINTS = 20_000
 """Lines are fitted on a regular subsample of at most this many points."""
 ORDER_MONOTONE_FRACTION = 0.75
 """Rows of the point order whose fitted elevations fall (or rise) from one row to the next for at
@@ -188,8 +188,8 @@ def fit_lines(
 ) -> tuple[FloatArray, FloatArray]:
     """Elevation and origin height of each line from its points.
 
-    Least squares of ``z = h + rho tan(e)`` per line, robust (points beyond 3 MAD of their
-    line's elevation are dropped, twice). The height is observable only from a line's points at
+    Least squares of ``z = h + rho tan(e)`` per line, refitted once without the points beyond 3
+    sigma of their line's elevation (sigma from the mean absolute residual). The height is observable only from a line's points at
     different ranges (through 1/rho): a line whose points all lie at about one range (a ring on
     the ground) takes the height of its neighbours in elevation whose is observable (or
     ``prior_height_m``), and only its elevation is fitted.
@@ -210,7 +210,7 @@ def fit_lines(
     use = (labels >= 0) & (rho > 1e-6)
     e = np.full(n_lines, np.nan)
     h = np.zeros(n_lines)
-    for it in range(3):
+    for it in range(2):
         lab, r, z = labels[use], rho[use], p[use, 2]
         s_rr, s_r, s_1 = (_line_sum(lab, w, n_lines) for w in (r * r, r, np.ones_like(r)))
         s_rz, s_z = _line_sum(lab, r * z, n_lines), _line_sum(lab, z, n_lines)
@@ -235,13 +235,13 @@ def fit_lines(
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.where(observable, t_free, (s_rz - h * s_r) / s_rr)
         e = np.where(s_1 > 0, np.arctan(t), np.nan)
-        if it == 2:
+        if it == 1:
             break
         k = np.maximum(labels, 0)
-        res = _residual(p, e[k], h[k])
-        mad = _per_line_mad(res[labels >= 0], labels[labels >= 0], n_lines)
-        lim = 3.0 * 1.4826 * mad[k] + 1e-5
-        use = (labels >= 0) & (rho > 1e-6) & (np.abs(res) <= lim)
+        res = np.abs(_residual(p, e[k], h[k]))
+        # robust enough and vectorised: 1.25 x the mean absolute residual is sigma for a normal
+        scale = 1.25 * _line_sum(lab, res[use], n_lines) / np.maximum(s_1, 1.0)
+        use = (labels >= 0) & (rho > 1e-6) & (res <= 3.0 * scale[k] + 1e-5)
     return e, h
 
 
@@ -313,11 +313,12 @@ def gaps_to_neighbours(elevation_rad: FloatArray) -> FloatArray:
 
 
 def _lines_from_order(p: FloatArray, rho: FloatArray, ok: NDArray[np.bool_]) -> ScanLines | None:
-    idx = np.nonzero(ok)[0]
-    q = p[idx]
+    every = bool(ok.all())
+    idx = np.arange(len(p)) if every else np.nonzero(ok)[0]
+    q = p if every else p[idx]
     az = np.arctan2(q[:, 1], q[:, 0])
     d = np.mod(np.diff(az) + np.pi, TWO_PI) - np.pi  # wrapped to [-pi, pi)
-    slope = q[:, 2] / rho[idx]
+    slope = q[:, 2] / (rho if every else rho[idx])
     # a step continues a line: a short move in azimuth at about the same elevation (a column-
     # major cloud moves by one beam in elevation at the same azimuth)
     small = (np.abs(d) < ORDERED_STEP_RAD) & (np.abs(np.diff(slope)) < ORDERED_SLOPE_STEP)

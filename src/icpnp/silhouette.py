@@ -135,7 +135,7 @@ class ScanGeometry:
 
 def _azimuth_step(az: FloatArray, beam: IntArray, n_beams: int) -> float:
     """Median azimuth difference between neighbouring points of one beam, radians."""
-    order = np.lexsort((az, beam))
+    order = np.argsort(beam + (az + np.pi) / (2 * np.pi + 1e-9))  # by beam, then azimuth
     same = beam[order][1:] == beam[order][:-1]
     d = np.diff(az[order])[same]
     d = d[d > 1e-7]

@@ -119,3 +119,22 @@ def test_motion_compensated_odometry_scans_keep_their_lasers() -> None:
         # the upper lines (far, little moved) are as in raw scans
         raw = _lines(_scans(RAW / "velodyne_points" / "data")[0]).elevation_rad
         assert np.degrees(np.abs(lines.elevation_rad[48:] - raw[48:])).max() < 0.1
+
+
+def test_points_near_the_lidar_get_their_laser_without_a_ring_field() -> None:
+    """What the silhouette needs on a real scan: points of objects 0-10 m ahead, given alone,
+    go to their laser (the one the point order says) by the nearest cone; by the elevation seen
+    from the origin they would not (measured: 100% against 2%)."""
+    from icpnp.dataset.clouds.pointcloud import PointCloud
+    from icpnp.silhouette import ScanGeometry, object_beams
+
+    path = _scans(RAW / "velodyne_points" / "data")[0]
+    points = _points(path)
+    geometry = ScanGeometry.from_cloud(PointCloud(points))
+    near = (np.hypot(points[:, 0], points[:, 1]) < 10) & (points[:, 2] > -1.4) & (points[:, 0] > 0)
+    assert near.sum() > 10_000
+    beams = object_beams(points[near], None, geometry)
+    assert (beams == _lines(path).ring[near]).mean() > 0.99
+    el = np.arctan2(points[near, 2], np.hypot(points[near, 0], points[near, 1]))
+    naive = np.argmin(np.abs(el[:, None] - geometry.elevations_rad[None, :]), axis=1)
+    assert (naive == _lines(path).ring[near]).mean() < 0.5

@@ -23,7 +23,7 @@ from icpnp.methods.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask,
 from icpnp.objects.associate import Association, Candidate, MaskSummary, associate
 from icpnp.objects.segment import Ground, cluster, in_view, merge_fragments, regrow, remove_ground
 from icpnp.registration import Registration, register
-from icpnp.silhouette import ScanGeometry
+from icpnp.silhouette import ScanGeometry, object_beams
 from icpnp.verdict import INFO, Check
 
 log = logging.getLogger(__name__)
@@ -138,7 +138,7 @@ def segment_frame(
         view,
         ground,
         labels,
-        _candidates(frame.stem, pts, labels, geometry, cfg),
+        _candidates(frame.stem, pts, labels, geometry, frame.cloud.field("ring"), cfg),
         geometry,
     )
 
@@ -148,8 +148,16 @@ def _candidates(
     pts: FloatArray,
     labels: NDArray[np.int64],
     geometry: ScanGeometry,
+    ring: NDArray | None,
     cfg: ExtractionConfig,
 ) -> list[Candidate]:
+    """Clusters that could be objects, with their direction, solid angle and extent.
+
+    A return stands for one cell of the scan grid: the azimuth step times its beam's local
+    spacing. The beam is the scan's own (:func:`~icpnp.silhouette.object_beams`: the ring
+    field, else the nearest cone from each laser's origin), not the elevation seen from the
+    lidar origin, which for a near point of a laser fired 0.2 m above the origin is several
+    beams off."""
     el = geometry.elevations_rad
     if len(el) > 1:  # each return stands for one column by its beam's local spacing
         gaps = np.gradient(el)
@@ -171,11 +179,11 @@ def _candidates(
         if extent > cfg.max_cluster_size_m:
             continue
         c = p.mean(axis=0)
-        e = np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1]))
-        beam = np.clip(np.searchsorted(el, e), 0, len(el) - 1)
-        prev = np.clip(beam - 1, 0, len(el) - 1)
-        beam = np.where(np.abs(el[prev] - e) < np.abs(el[beam] - e), prev, beam)
-        solid = float((geometry.azimuth_step_rad * gaps[beam] * np.cos(e)).sum())
+        if len(geometry.elevations_rad) > 1:
+            beam = object_beams(p, ring[idx] if ring is not None else None, geometry)
+        else:
+            beam = np.zeros(len(p), np.int64)
+        solid = float((geometry.azimuth_step_rad * gaps[beam] * np.cos(el[beam])).sum())
         sub = p[:: max(len(p) // 200, 1)]
         dirs = sub / np.linalg.norm(sub, axis=1, keepdims=True)
         out.append(

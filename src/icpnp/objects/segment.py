@@ -1,7 +1,7 @@
 """One scan at a time: the in-view cut, ground removal and clustering.
 
 Clustering works on the lidar's range image (beam x column) when the scan's beams can be told
-apart (a ring field, or elevations that fall into distinct rings): neighbouring returns whose
+apart (a ring field, or scan lines recovered by :mod:`icpnp.rings`): neighbouring returns whose
 ranges differ by little are connected, and connected components are objects. A few milliseconds
 for a 32k-point scan. Scans without ring structure fall back to voxel connectivity.
 """
@@ -153,7 +153,13 @@ def cluster(
 
 
 def _has_rings(geometry: ScanGeometry) -> bool:
-    return 4 <= len(geometry.elevations_rad) <= 512 and np.isfinite(geometry.phase_rad).mean() > 0.5
+    """The scan's beams are known (a ring field, or lines recovered by :mod:`icpnp.rings`).
+
+    The beams' firing phases need not be: KITTI's azimuths are not on a regular grid (phases
+    unknown), and a column index of ``azimuth / step`` is still within a column of the true
+    one, which the neighbourhood of :func:`_range_image_components` (one column either side
+    across beams) tolerates."""
+    return 4 <= len(geometry.elevations_rad) <= 512
 
 
 def _range_image_components(
@@ -222,30 +228,77 @@ def merge_fragments(
     points: FloatArray, labels: IntArray, max_gap_m: float, max_ratio: float
 ) -> IntArray:
     """Join small clusters to a bigger one they nearly touch (a car roof seen at a grazing angle
-    leaves its own ring-shaped cluster: far from the next ring in range, close in 3D)."""
-    valid = labels >= 0
-    if not valid.any():
+    leaves its own ring-shaped cluster: far from the next ring in range, close in 3D).
+
+    Clusters are visited from the largest down; one joins the first (largest) earlier cluster of
+    at least 30 points, at least ``1 / max_ratio`` times its size, that has a point within
+    ``max_gap_m`` of one of its points (measured against that cluster's own points, not what
+    joined it since). Only pairs of clusters with points in neighbouring voxels of ``max_gap_m``
+    are measured: a real scan has thousands of small clusters, and comparing each with every
+    big one took most of the extraction's time (0.5 s of a 120k-point KITTI scan).
+    """
+    valid = np.nonzero(labels >= 0)[0]
+    if len(valid) == 0:
         return labels
-    uniq, counts = np.unique(labels[valid], return_counts=True)
-    order = np.argsort(-counts)
+    uniq, dense, counts = np.unique(labels[valid], return_inverse=True, return_counts=True)
+    dense = dense.reshape(-1)
+    members = np.split(valid[np.argsort(dense, kind="stable")], np.cumsum(counts)[:-1])
+    near = _near_pairs(points[valid], dense, max(max_gap_m, 1e-6))
+    rank = np.empty(len(uniq), np.int64)
+    order = np.argsort(-counts, kind="stable")
+    rank[order] = np.arange(len(uniq))
     out = labels.copy()
-    big_trees: list[tuple[int, int, cKDTree]] = []
+    trees: dict[int, cKDTree] = {}
     for k in order:
-        lab, n = int(uniq[k]), int(counts[k])
-        pts = points[out == lab]
+        n = int(counts[k])
         target = None
-        for big_lab, big_n, tree in big_trees:
-            if (
-                n <= max_ratio * big_n
-                and np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any()
-            ):
-                target = big_lab
+        for b in sorted(near.get(int(k), ()), key=lambda j: rank[j]):
+            if rank[b] >= rank[k]:
+                break
+            if b not in trees or n > max_ratio * counts[b]:
+                continue
+            d, _ = trees[b].query(points[members[k]], distance_upper_bound=max_gap_m)
+            if np.isfinite(d).any():
+                target = b
                 break
         if target is None:
             if n >= 30:
-                big_trees.append((lab, n, cKDTree(pts)))
+                trees[int(k)] = cKDTree(points[members[k]])
         else:
-            out[out == lab] = target
+            out[members[k]] = uniq[target]
+    return out
+
+
+def _near_pairs(p: FloatArray, lab: IntArray, size_m: float) -> dict[int, set[int]]:
+    """Cluster pairs with points in the same or neighbouring voxels of ``size_m``: a superset of
+    the pairs within ``size_m`` of each other. Returns cluster -> the clusters near it."""
+    v = np.floor(p / size_m).astype(np.int64)
+    v -= v.min(axis=0) - 1
+    dims = v.max(axis=0) + 2
+    key = (v[:, 0] * dims[1] + v[:, 1]) * dims[2] + v[:, 2]
+    n_lab = int(lab.max()) + 1
+    pairs = np.unique(key * n_lab + lab)  # (voxel, cluster) pairs, sorted by voxel
+    vk, vl = pairs // n_lab, pairs % n_lab
+    found_a, found_b = [], []
+    for dx, dy, dz in np.ndindex(3, 3, 3):
+        off = ((dx - 1) * dims[1] + (dy - 1)) * dims[2] + (dz - 1)
+        if off < 0:
+            continue
+        lo = np.searchsorted(vk, vk + off, side="left")
+        hi = np.searchsorted(vk, vk + off, side="right")
+        reps = hi - lo
+        a = np.repeat(np.arange(len(vk)), reps)
+        first = np.repeat(np.cumsum(reps) - reps, reps)  # where each voxel's matches start
+        b = np.repeat(lo, reps) + np.arange(len(a)) - first
+        keep = vl[a] != vl[b]
+        found_a.append(vl[a][keep])
+        found_b.append(vl[b][keep])
+    out: dict[int, set[int]] = {}
+    if found_a:
+        both = np.unique(np.concatenate(found_a) * n_lab + np.concatenate(found_b))
+        for x, y in zip((both // n_lab).tolist(), (both % n_lab).tolist(), strict=True):
+            out.setdefault(x, set()).add(y)
+            out.setdefault(y, set()).add(x)
     return out
 
 

@@ -281,6 +281,18 @@ class ExtractionConfig(Section):
     """Mask dilation (for the object's own cluster) and erosion (for other points) when refining."""
     max_bearing_misfit_deg: PosFloat = 6.0
     """An association is accepted when every object's bearing fits the common rotation this well."""
+    min_overlap: Annotated[float, Range(gt=0, le=1)] = 0.1
+    """Association by projection (:mod:`icpnp.objects.choose`): a cluster is a mask's object
+    when, projected under an extrinsic hypothesis, the share of its points inside the mask
+    times the share of the mask its points cover is at least this; a hypothesis is used when
+    the median mask's best cluster reaches it (else the bearings alone decide)."""
+    ambiguity_ratio: Annotated[float, Range(gt=0, le=1)] = 0.7
+    """A second cluster at another depth whose overlap is at least this fraction of the best's
+    makes the match ambiguous: the object's track decides, else the observation is dropped."""
+    track_tolerance_m: PosFloat = 1.5
+    """Consecutive frames (scans aligned on the static scene): an object's chosen clusters may
+    leave its track (parked: one place; moving: constant velocity) by this much, metres (what
+    the lidar sees of a car shifts over its body as the viewpoint changes)."""
 
     def problems(self) -> list[str]:
         if self.max_range_m <= self.min_range_m:

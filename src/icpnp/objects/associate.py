@@ -47,6 +47,13 @@ class Candidate:
     moved_fraction: float = 0.0
     directions: FloatArray | None = None
     """(K, 3) unit directions of a subsample of its points (for the shape check)."""
+    parts: tuple[int, ...] = ()
+    """Labels of the clusters it joins (empty: just its own ``label``)."""
+
+    @property
+    def labels(self) -> tuple[int, ...]:
+        """The cluster labels it is made of."""
+        return self.parts or (self.label,)
 
 
 @dataclass

@@ -21,8 +21,9 @@ from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import invert_T, make_T, transform_points
 from icpnp.methods.initialization import DEFAULT_MOUNTING, mask_bearing_of_mask, mounting_rotation
 from icpnp.objects.associate import Association, Candidate, MaskSummary, associate
+from icpnp.objects.choose import MaskView, choose
 from icpnp.objects.segment import Ground, cluster, in_view, merge_fragments, regrow, remove_ground
-from icpnp.registration import Registration, register
+from icpnp.registration import Registration, register, register_scans
 from icpnp.silhouette import ScanGeometry, object_beams
 from icpnp.verdict import INFO, Check
 
@@ -80,6 +81,8 @@ class Extraction:
     refined: bool = False
     timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[Check] = field(default_factory=list)
+    hypothesis: str = "bearings only"
+    """Which cue chose the clusters (:attr:`icpnp.objects.choose.Choice.hypothesis`)."""
 
     def snapshot(self) -> Snapshot:
         """The mutable selection (indices, clouds, dropped, notes, refined), for restore()."""
@@ -102,6 +105,7 @@ class Extraction:
             "points": {f"{s}/{n}": len(i) for (s, n), i in self.indices.items()},
             "dropped": {f"{s}/{n}": r for (s, n), r in self.dropped.items()},
             "observer_static": self.observer_static,
+            "association_by": self.hypothesis,
             "object_motion": self.object_motion,
             "refined": self.refined,
             "timings_s": self.timings_s,
@@ -234,6 +238,7 @@ def extract_objects(
     static = _motion_cues(dataset, seg, cfg)
     timings["motion"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    frames = {f.stem: f for f in dataset.frames}
     masks, keys = [], []
     for f in dataset.frames:
         for name, m in f.masks.items():
@@ -254,31 +259,65 @@ def extract_objects(
         if masks
         else None
     )
+    views = [MaskView(m, frames[m.frame].masks[m.name]) for m in masks]
+    choice = choose(
+        views,
+        {s: fs.candidates for s, fs in seg.items()},
+        assoc,
+        guesses,
+        dataset.camera,
+        {f.stem: f.cloud.points for f in dataset.frames},
+        {s: fs.T_ref_lidar for s, fs in seg.items()},
+        _frame_times(dataset),
+        cfg,
+        _spacing_rad(seg),
+    )
     timings["associate"] = time.perf_counter() - t0
     ext = Extraction({}, {}, {}, seg, assoc, observer_static=static, timings_s=timings)
-    frames = {f.stem: f for f in dataset.frames}
+    ext.hypothesis = choice.hypothesis
+    said = (assoc.notes if assoc is not None else []) + choice.notes
     for k, key in enumerate(keys):
-        c = assoc.choice[k] if assoc is not None else None
+        c = choice.chosen[k]
         if c is None:
-            reason = next(
-                (n for n in (assoc.notes if assoc else []) if n.startswith(f"{key[0]}/{key[1]}:")),
-                f"{key[0]}/{key[1]}: no cluster fits the mask",
-            )
+            mine = [n for n in said if n.startswith(f"{key[0]}/{key[1]}:")]
+            reason = "; ".join(mine) if mine else f"{key[0]}/{key[1]}: no cluster fits the mask"
             ext.dropped[key] = reason
             ext.notes.append(Check("observation-dropped", INFO, reason + "; observation dropped"))
             continue
         ext.indices[key] = c.index
         ext.clouds[key] = frames[key[0]].cloud.select(c.index)
-    if assoc is not None:
-        ext.notes += [
-            Check("association", INFO, n)
-            for n in assoc.notes
-            if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)
-        ]
+    ext.notes += [
+        Check("association", INFO, n)
+        for n in said
+        if not any(n.startswith(f"{a}/{b}:") for a, b in ext.dropped)
+    ]
     t0 = time.perf_counter()
     ext.object_motion = _object_motion(ext, keys)
     timings["object_motion"] = time.perf_counter() - t0
     return ext
+
+
+def _frame_times(dataset: Dataset) -> dict[str, float]:
+    """Each frame's time, seconds from the first stamped frame (frames without stamps: 0.1 s
+    apart in order, a 10 Hz lidar's pace)."""
+    stamps = [f.timestamp_ns for f in dataset.frames]
+    if all(t is not None for t in stamps) and stamps:
+        t0 = min(t for t in stamps if t is not None)
+        return {
+            f.stem: 1e-9 * (f.timestamp_ns - t0)
+            for f in dataset.frames
+            if f.timestamp_ns is not None
+        }
+    return {f.stem: 0.1 * k for k, f in enumerate(dataset.frames)}
+
+
+def _spacing_rad(seg: dict[str, FrameSegmentation]) -> float:
+    """The lidar's sample spacing: the larger of its azimuth step and median beam gap."""
+    for fs in seg.values():
+        el = fs.geometry.elevations_rad
+        gap = float(np.median(np.diff(el))) if len(el) > 1 else np.radians(0.4)
+        return max(fs.geometry.azimuth_step_rad, gap)
+    return float(np.radians(0.4))
 
 
 def _motion_cues(
@@ -292,23 +331,8 @@ def _motion_cues(
     for f in frames:
         s = seg[f.stem]
         static_pts[f.stem] = f.cloud.points[s.in_view & ~s.ground.mask]
-    ref = frames[0].stem
-    poses: dict[str, FloatArray | None] = {ref: np.eye(4)}
-    trees = {k: cKDTree(v) for k, v in static_pts.items() if len(v)}
-    observer_static = True
-    for f in frames[1:]:
-        a, b = static_pts[ref], static_pts[f.stem]
-        if len(a) < 10 or len(b) < 10:
-            poses[f.stem] = None
-            observer_static = False
-            continue
-        d, _ = trees[ref].query(b, distance_upper_bound=0.1)
-        if np.isfinite(d).mean() >= STATIC_MATCH_FRACTION:
-            poses[f.stem] = np.eye(4)
-            continue
-        observer_static = False
-        reg: Registration = register(a, b, downsampling_m=0.2, max_correspondence_m=1.0)
-        poses[f.stem] = reg.T_target_source if reg.ok else None
+    poses = _scan_poses(frames, static_pts)
+    observer_static = all(T is not None and np.allclose(T, np.eye(4)) for T in poses.values())
     for f in frames:
         seg[f.stem].T_ref_lidar = poses.get(f.stem)
     for f in frames:
@@ -328,6 +352,40 @@ def _motion_cues(
             d, _ = tree.query(f.cloud.points[c.index], distance_upper_bound=cfg.change_distance_m)
             c.moved_fraction = float((~np.isfinite(d)).mean())
     return observer_static
+
+
+def _scan_poses(
+    frames: list[Frame], static_pts: dict[str, FloatArray]
+) -> dict[str, FloatArray | None]:
+    """Each scan's pose T_ref_lidar in the first scan's frame (None: could not tell).
+
+    Scans whose static points mostly coincide with the previous scan's are taken from the same
+    place (identity); the others are registered to the previous scan, coarse to fine
+    (:func:`icpnp.registration.register_scans`), starting from the previous step's motion (a
+    vehicle keeps its speed), and the steps are chained: a driving car's scans are metres
+    apart, too far for one registration from identity to the first scan."""
+    ref = frames[0].stem
+    poses: dict[str, FloatArray | None] = {ref: np.eye(4)}
+    step = np.eye(4)
+    for prev, f in itertools.pairwise(frames):
+        a, b = static_pts[prev.stem], static_pts[f.stem]
+        T_prev = poses[prev.stem]
+        if T_prev is None or len(a) < 10 or len(b) < 10:
+            poses[f.stem] = None
+            continue
+        d, _ = cKDTree(a).query(b, distance_upper_bound=0.1)
+        if np.isfinite(d).mean() >= STATIC_MATCH_FRACTION:
+            poses[f.stem], step = T_prev, np.eye(4)
+            continue
+        reg: Registration = register_scans(a, b, step)
+        if not reg.ok:
+            reg = register_scans(a, b, None)
+        if not reg.ok:
+            poses[f.stem] = None
+            continue
+        step = reg.T_target_source
+        poses[f.stem] = T_prev @ step
+    return poses
 
 
 def _object_motion(

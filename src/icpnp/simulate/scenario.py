@@ -128,6 +128,12 @@ class ScenarioConfig(Section):
     """A person standing behind the robot (out of the camera's view, in the lidar's)."""
     n_other_cars: Annotated[int, NON_NEGATIVE] = 0
     """Parked cars away from the target's path (distractors)."""
+    n_traffic_cars: Annotated[int, NON_NEGATIVE] = 0
+    """Traffic: cars in rows along the street ahead (parked at both kerbs and in the lanes,
+    3-45 m ahead), some as close as 5.5 m to a target's position (clutter for association)."""
+    traffic_moving: Annotated[float, Range(ge=0, le=1)] = 0.0
+    """Share of the traffic cars that drive along the street (5-15 m/s, either way; frames are
+    0.1 s apart)."""
     init_rot_deg: Annotated[float, NON_NEGATIVE] = 45.0
     """Initial-guess error per Euler axis (random signs), degrees (the paper: 45)."""
     init_trans_m: Annotated[float, NON_NEGATIVE] = 0.5
@@ -173,6 +179,21 @@ SCENARIOS: dict[str, dict[str, object]] = {
         "camera_offset_m": (0.27, -0.06, -0.08),
         "camera_rpy_deg": (0.0, 0.5, 0.0),
         "n_other_cars": 2,
+        "person_behind": False,
+    },
+    "traffic": {
+        "object": "car",
+        "n_frames": 4,
+        "path": "spread",
+        "depth_range_m": (7.0, 14.0),
+        "lidar": "hdl-64",
+        "camera": "kitti",
+        "lidar_height_m": 1.73,
+        "camera_offset_m": (0.27, -0.06, -0.08),
+        "camera_rpy_deg": (0.0, 0.5, 0.0),
+        "n_trees": 4,
+        "n_traffic_cars": 18,
+        "traffic_moving": 0.3,
         "person_behind": False,
     },
     "person": {"object": "person", "n_frames": 4, "path": "spread", "depth_range_m": (3.0, 7.0)},
@@ -232,8 +253,11 @@ class Simulation:
         return frame.cloud.points[self.labels[stem] == self.object_ids[name]]
 
 
-# Instance ids: 0 ground, 1.. targets, 100+ trees, 200 person behind, 300+ other cars.
-GROUND_ID, TREE_ID0, PERSON_ID, CAR_ID0 = 0, 100, 200, 300
+# Instance ids: 0 ground, 1.. targets, 100+ trees, 200 person behind, 300+ other cars,
+# 400+ traffic.
+GROUND_ID, TREE_ID0, PERSON_ID, CAR_ID0, TRAFFIC_ID0 = 0, 100, 200, 300, 400
+FRAME_DT_S = 0.1
+"""Time between simulated frames (a 10 Hz lidar), seconds."""
 
 
 def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
@@ -257,17 +281,21 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
     observer = _observer_poses(config)
     object_poses = _object_poses(config, camera, names, observer, rng)
     static = _static_scene(config, observer, object_poses, rng)
+    traffic = _traffic(config, object_poses, np.random.default_rng([seed, 11]))
 
     frames, labels, T_world_lidar, T_world_objects = [], {}, {}, {}
     for k in range(config.n_frames):
         stem = f"{k:06d}"
         T_wl = observer[k]
         sc = sensors.scan(
-            _scene(config, static, names, object_poses, object_ids, k), lidar, T_wl, rng
+            _scene(config, static, names, object_poses, object_ids, k, traffic=traffic),
+            lidar,
+            T_wl,
+            rng,
         )
         # the camera sees the targets where they are at its exposure (time_offset_s later)
         moved = config.object_speed_mps * config.time_offset_s
-        seen = _scene(config, static, names, object_poses, object_ids, k, moved)
+        seen = _scene(config, static, names, object_poses, object_ids, k, moved, traffic)
         view = sensors.render(seen, camera, T_wl @ T_lidar_cam, rng)
         one = k == config.perturbed_frame
         masks = {}
@@ -315,10 +343,14 @@ def _scene(
     object_ids: dict[str, int],
     k: int,
     forward_m: float = 0.0,
+    traffic: list[tuple[list[FloatArray], int]] | None = None,
 ) -> Scene:
-    """Frame k's scene: the static part and every target, moved ``forward_m`` along its heading."""
+    """Frame k's scene: the static part, the traffic, and every target, moved ``forward_m``
+    along its heading."""
     scene = Scene()
     scene.extend(static)
+    for poses, car_id in traffic or []:
+        scene.extend(shapes.car(poses[k], car_id))
     step = make_T(np.eye(3), [forward_m, 0.0, 0.0])
     for name in names:
         scene.extend(shapes.SHAPES[config.object](object_poses[name][k] @ step, object_ids[name]))
@@ -451,6 +483,39 @@ def _static_scene(
         s.extend(shapes.car(T, CAR_ID0 + placed))
         placed += 1
     return s
+
+
+def _traffic(
+    config: ScenarioConfig,
+    object_poses: dict[str, list[FloatArray]],
+    rng: np.random.Generator,
+) -> list[tuple[list[FloatArray], int]]:
+    """Traffic cars (T_world_car per frame, instance id): rows along world x at the kerbs
+    (y = +-5.5 m) and in the lanes (y = +-1.8 m), 3-45 m ahead; a share of them drive along
+    the street. No car comes within 5.5 m (centres) of a target's position in any frame, nor
+    within 5 m of another car of its row. A separate random stream: other scenarios' scenes do
+    not change."""
+    targets = [T[:2, 3] for poses in object_poses.values() for T in poses]
+    out: list[tuple[list[FloatArray], int]] = []
+    rows: dict[float, list[float]] = {}
+    for _ in range(2000):
+        if len(out) >= config.n_traffic_cars:
+            break
+        y = float(rng.choice([-5.5, -1.8, 1.8, 5.5])) + rng.uniform(-0.3, 0.3)
+        x = rng.uniform(3.0, 45.0)
+        moving = rng.uniform() < config.traffic_moving
+        speed = rng.uniform(5.0, 15.0) * rng.choice([-1.0, 1.0]) if moving else 0.0
+        heading = (0.0 if speed >= 0 else 180.0) + rng.uniform(-5.0, 5.0)
+        track = [np.array([x + speed * FRAME_DT_S * k, y]) for k in range(config.n_frames)]
+        if any(np.linalg.norm(p - t) < 5.5 for p in track for t in targets):
+            continue
+        row = round(y / 3.0) * 3.0
+        if any(abs(x - x2) < 5.0 for x2 in rows.get(row, [])):
+            continue
+        rows.setdefault(row, []).append(x)
+        R = R_from_rpy_deg([0.0, 0.0, heading])
+        out.append(([make_T(R, [p[0], p[1], 0.0]) for p in track], TRAFFIC_ID0 + len(out)))
+    return out
 
 
 def _dist_to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> float:

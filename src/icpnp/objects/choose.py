@@ -1,0 +1,347 @@
+"""The final choice of each mask's cluster, from every cue (issue #11: association in clutter).
+
+:func:`icpnp.objects.associate.associate` matches clusters to masks from what a rotation
+preserves (bearings, solid angles, shapes): it works from any initial error, but among 10-30
+clusters in view several fit a mask's bearing within a few degrees. This module decides with
+the finer cues:
+
+1. **Projection** (:mod:`icpnp.objects.overlap`). Under each extrinsic hypothesis (the initial
+   guess, and the rotation the bearings fixed with the guess's camera centre) every cluster
+   near a mask's bearing is projected; the hypothesis whose best clusters cover their masks
+   best is used when it is *confident* (the median mask's best overlap at least
+   ``min_overlap``): then each mask takes its best-covering cluster (one cluster per mask in a
+   frame), plus the fragments at the same depth that lie inside it (a roof cut from its car).
+   With no confident hypothesis (a guess far off and bearings that fix no rotation) the
+   bearing association stands.
+2. **Ambiguity.** A second cluster at another depth that covers the mask nearly as well
+   (``ambiguity_ratio`` of the best) makes the choice ambiguous: the track decides if it can,
+   else the observation is dropped with the reason. Never another object's points.
+3. **Tracks** (:mod:`icpnp.objects.tracks`): with the scans aligned on the static scene, a
+   static object's clusters (a parked car passed by a driving ego vehicle) must lie at one
+   place; observations off it are dropped with the distance, and an ambiguous one takes the
+   option on the track. A moving object's motion between frames is not assumed smooth
+   (frames of a calibration recording may be seconds apart), so it gets no track check and
+   its ambiguous observations are dropped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from icpnp.camera import Camera
+from icpnp.config import ExtractionConfig
+from icpnp.geometry import invert_T, make_T, transform_points
+from icpnp.objects.associate import Association, Candidate, MaskSummary
+from icpnp.objects.overlap import NO_OVERLAP, Overlap, dot_radius_px, overlap
+from icpnp.objects.tracks import TrackPoint, fit_track, off_track
+
+FloatArray = NDArray[np.float64]
+
+SEARCH_DEG = 12.0
+"""Clusters farther than this (plus the mask's angular radius) from a mask's bearing under a
+hypothesis are not projected: they cannot cover it."""
+FRAGMENT_INSIDE = 0.8
+"""A cluster joins another as its fragment when this share of its points falls inside the
+mask..."""
+FRAGMENT_DEPTH_M = 1.5
+"""...at a median depth within this of the chosen cluster's (a fragment, not an occluder)."""
+MOVED = 0.5
+"""A cluster of which more than this share moved between scans is a moving object."""
+
+
+@dataclass
+class Choice:
+    """The decision for every mask: the cluster (None: dropped), and what was said."""
+
+    chosen: list[Candidate | None]
+    notes: list[str] = field(default_factory=list)
+    hypothesis: str = "bearings"
+    """Which cue decided: ``initial guess``, ``bearings`` (projection under the rotation the
+    bearings fixed) or ``bearings only`` (no projection was confident)."""
+    overlaps: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class MaskView:
+    """A mask with its summary, for projection."""
+
+    summary: MaskSummary
+    mask: NDArray[np.bool_]
+
+
+def hypotheses(
+    guesses: Sequence[FloatArray], R_bearings: FloatArray | None
+) -> list[tuple[str, FloatArray]]:
+    """The extrinsics to project under: each guess, and the bearings' rotation placed at the
+    guess's camera centre (the lidar origin when there is no guess)."""
+    out = [("initial guess", np.asarray(G, float)) for G in guesses]
+    if R_bearings is not None:
+        centre = invert_T(np.asarray(guesses[0], float))[:3, 3] if guesses else np.zeros(3)
+        out.append(("bearings", make_T(R_bearings, -R_bearings @ centre)))
+    return out
+
+
+def _table(
+    masks: list[MaskView],
+    candidates: dict[str, list[Candidate]],
+    camera: Camera,
+    T: FloatArray,
+    points: dict[str, FloatArray],
+    spacing_rad: float,
+) -> list[list[tuple[Overlap, Candidate]]]:
+    """Overlap of every nearby cluster with every mask under T, best first."""
+    R = T[:3, :3]
+    radius = dot_radius_px(camera, spacing_rad)
+    out = []
+    for m in masks:
+        s = m.summary
+        rows = []
+        for c in candidates.get(s.frame, []):
+            ang = np.degrees(np.arccos(np.clip(float((R @ c.bearing) @ s.bearing), -1.0, 1.0)))
+            if ang > SEARCH_DEG + s.radius_deg:
+                continue
+            ov = overlap(points[s.frame][c.index], m.mask, camera, T, radius)
+            if ov.score > 0:
+                rows.append((ov, c))
+        out.append(sorted(_unions(rows), key=lambda r: -r[0].score))
+    return out
+
+
+def _unions(rows: list[tuple[Overlap, Candidate]]) -> list[tuple[Overlap, Candidate]]:
+    """Each cluster joined by the fragments inside the mask at its depth (a dark car returns
+    from its lights, plate and wheels only: several small clusters), scored as one."""
+    out = []
+    for ov0, c0 in rows:
+        parts = [(ov0, c0)] + [
+            (ov, c)
+            for ov, c in rows
+            if c is not c0
+            and ov.inside >= FRAGMENT_INSIDE
+            and abs(ov.depth_m - ov0.depth_m) <= FRAGMENT_DEPTH_M
+        ]
+        if len(parts) == 1:
+            out.append((ov0, c0))
+            continue
+        n = np.array([len(c.index) for _, c in parts], float)
+        inside = float((np.array([o.inside for o, _ in parts]) * n).sum() / n.sum())
+        coverage = min(1.0, sum(o.coverage for o, _ in parts))
+        out.append((Overlap(inside, coverage, ov0.depth_m), _joined([c for _, c in parts])))
+    return out
+
+
+def _joined(parts: list[Candidate]) -> Candidate:
+    """One candidate of several clusters (labelled by the first)."""
+    index = np.unique(np.concatenate([c.index for c in parts]))
+    n = np.array([len(c.index) for c in parts], float)
+    centroid = (np.array([c.centroid for c in parts]) * n[:, None]).sum(0) / n.sum()
+    dirs = [c.directions for c in parts if c.directions is not None]
+    return replace(
+        parts[0],
+        index=index,
+        centroid=centroid,
+        bearing=centroid / np.linalg.norm(centroid),
+        solid_angle_sr=sum(c.solid_angle_sr for c in parts),
+        moved_fraction=float((np.array([c.moved_fraction for c in parts]) * n).sum() / n.sum()),
+        directions=np.concatenate(dirs) if dirs else None,
+        parts=tuple(sorted({lab for c in parts for lab in c.labels})),
+    )
+
+
+def _assign(masks: list[MaskView], table: list[list[tuple[Overlap, Candidate]]]) -> list[int]:
+    """Per frame, one distinct cluster per mask maximising the total overlap: the row of
+    ``table[i]`` each mask i takes (-1: none)."""
+    pick = [-1] * len(masks)
+    frames: dict[str, list[int]] = {}
+    for i, m in enumerate(masks):
+        frames.setdefault(m.summary.frame, []).append(i)
+    for idx in frames.values():
+        labels = sorted({c.label for i in idx for _, c in table[i]})
+        if not labels:
+            continue
+        col = {lab: k for k, lab in enumerate(labels)}
+        cost = np.zeros((len(idx), len(labels)))
+        for r, i in enumerate(idx):
+            for ov, c in table[i]:
+                cost[r, col[c.label]] = -ov.score
+        rows, cols = linear_sum_assignment(cost)
+        for r, k in zip(rows, cols, strict=True):
+            i = idx[r]
+            if cost[r, k] < 0:
+                pick[i] = next(j for j, (_, c) in enumerate(table[i]) if c.label == labels[k])
+    return pick
+
+
+def choose(
+    masks: list[MaskView],
+    candidates: dict[str, list[Candidate]],
+    association: Association | None,
+    guesses: Sequence[FloatArray],
+    camera: Camera,
+    points: dict[str, FloatArray],
+    poses: dict[str, FloatArray | None],
+    times_s: dict[str, float],
+    cfg: ExtractionConfig,
+    spacing_rad: float = float(np.radians(0.4)),
+) -> Choice:
+    """Decide each mask's cluster (see the module docstring).
+
+    Args:
+        masks: every (frame, object) mask to find, with its summary.
+        candidates: frame -> its clusters.
+        association: the bearing association (None: there was nothing to associate).
+        guesses: initial extrinsics T_cam_lidar (4, 4); empty = none (``--mounting all``).
+        camera: the camera.
+        points: frame -> its whole scan (N, 3), lidar frame, metres.
+        poses: frame -> T_ref_lidar (4, 4), the scan's pose in the first scan's frame (None:
+            unknown; no track check for it).
+        times_s: frame -> acquisition time, seconds.
+        cfg: ``min_overlap``, ``ambiguity_ratio``, ``track_tolerance_m``.
+        spacing_rad: the lidar's sample spacing (disc size of a projected return).
+    """
+    base: list[Candidate | None] = (
+        list(association.choice) if association is not None else [None] * len(masks)
+    )
+    out = Choice(base, hypothesis="bearings only", overlaps=[float("nan")] * len(masks))
+    R_b = association.R_cam_lidar if association is not None else None
+    best: tuple[float, str, list[list[tuple[Overlap, Candidate]]]] | None = None
+    for name, T in hypotheses(guesses, R_b):
+        table = _table(masks, candidates, camera, T, points, spacing_rad)
+        pick = _assign(masks, table)
+        scores = [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)]
+        quality = float(np.median(scores)) if scores else 0.0
+        if best is None or quality > best[0]:
+            best = (quality, name, table)
+    if best is None or best[0] < cfg.min_overlap:
+        if best is not None:
+            out.notes.append(
+                f"no extrinsic hypothesis projects the clusters onto their masks (median best "
+                f"overlap {best[0]:.2f} < {cfg.min_overlap:.2f}): clusters chosen by their "
+                "bearings and sizes only"
+            )
+        return _tracks(out, masks, poses, times_s, cfg)
+    _, name, table = best
+    out.hypothesis = name
+    pick = _assign(masks, table)
+    ambiguous: dict[int, list[Candidate]] = {}
+    for i, m in enumerate(masks):
+        s = m.summary
+        if pick[i] < 0 or table[i][pick[i]][0].score < cfg.min_overlap:
+            top = table[i][0][0].score if table[i] else 0.0
+            out.chosen[i] = None
+            out.notes.append(
+                f"{s.frame}/{s.name}: no cluster covers the mask under the {name} (best overlap "
+                f"{top:.2f} < {cfg.min_overlap:.2f})"
+            )
+            continue
+        ov, c = table[i][pick[i]]
+        taken = {
+            lab
+            for k in range(len(masks))
+            if k != i and pick[k] >= 0 and masks[k].summary.frame == s.frame
+            for lab in table[k][pick[k]][1].labels
+        }
+        chosen = c
+        rivals = [
+            (o, d)
+            for o, d in table[i]
+            if not (set(d.labels) & (taken | set(c.labels)))
+            and abs(o.depth_m - ov.depth_m) > FRAGMENT_DEPTH_M
+            and o.score >= cfg.ambiguity_ratio * ov.score
+        ]
+        out.chosen[i], out.overlaps[i] = chosen, ov.score
+        if base[i] is not None and base[i].label not in c.labels:  # type: ignore[union-attr]
+            out.notes.append(
+                f"{s.frame}/{s.name}: the projection under the {name} chose another cluster "
+                f"than the bearings (overlap {ov.score:.2f})"
+            )
+        if rivals:
+            o2, d2 = rivals[0]
+            ambiguous[i] = [chosen, d2]
+            out.notes.append(
+                f"{s.frame}/{s.name}: ambiguous: clusters at {ov.depth_m:.1f} m and "
+                f"{o2.depth_m:.1f} m cover the mask alike (overlap {ov.score:.2f} vs "
+                f"{o2.score:.2f})"
+            )
+    return _tracks(out, masks, poses, times_s, cfg, ambiguous)
+
+
+def _position(c: Candidate, pose: FloatArray) -> FloatArray:
+    return transform_points(pose, c.centroid[None])[0]
+
+
+def _tracks(
+    out: Choice,
+    masks: list[MaskView],
+    poses: dict[str, FloatArray | None],
+    times_s: dict[str, float],
+    cfg: ExtractionConfig,
+    ambiguous: dict[int, list[Candidate]] | None = None,
+) -> Choice:
+    """Resolve ambiguous masks by their object's track, drop the rest of them, and drop
+    observations off their track."""
+    ambiguous = ambiguous or {}
+    names = sorted({m.summary.name for m in masks})
+    for name in names:
+        idx = [i for i, m in enumerate(masks) if m.summary.name == name]
+        known = [i for i in idx if poses.get(masks[i].summary.frame) is not None]
+        sure = [i for i in known if out.chosen[i] is not None and i not in ambiguous]
+        static = all(out.chosen[i].moved_fraction <= MOVED for i in sure)  # type: ignore[union-attr]
+        track = [
+            TrackPoint(
+                i,
+                times_s[masks[i].summary.frame],
+                _position(out.chosen[i], poses[masks[i].summary.frame]),  # type: ignore[arg-type]
+            )
+            for i in sure
+        ]
+        for i in [i for i in idx if i in ambiguous]:
+            pick = _by_track(i, ambiguous[i], track, masks, poses, times_s, static, cfg)
+            out.chosen[i] = pick if static else None
+            why = "the track decided" if out.chosen[i] is not None else "observation dropped"
+            out.notes.append(f"{masks[i].summary.frame}/{name}: ambiguous; {why}")
+        if not static:
+            # a moving object's motion between frames is not known to be smooth (a robot
+            # driven around between frames taken seconds apart): no track to hold it to
+            continue
+        bad, doubt = off_track(track, static, cfg.track_tolerance_m)
+        for key, d in bad.items():
+            out.chosen[key] = None
+            what = "its frames disagree on where it is" if doubt else "off its track"
+            out.notes.append(
+                f"{masks[key].summary.frame}/{name}: the chosen cluster is {d:.1f} m {what} "
+                f"({'static' if static else 'moving'}, tolerance {cfg.track_tolerance_m:.1f} m)"
+            )
+    return out
+
+
+def _by_track(
+    i: int,
+    options: list[Candidate],
+    track: list[TrackPoint],
+    masks: list[MaskView],
+    poses: dict[str, FloatArray | None],
+    times_s: dict[str, float],
+    static: bool,
+    cfg: ExtractionConfig,
+) -> Candidate | None:
+    """The option that lies on the object's track (the others' positions) by a clear margin."""
+    frame = masks[i].summary.frame
+    pose = poses.get(frame)
+    if pose is None or len(track) < (1 if static else 2):
+        return None
+    p0, v = fit_track(track, static)
+    want = p0 + times_s[frame] * v
+    d = [float(np.linalg.norm(_position(c, pose) - want)) for c in options]
+    k = int(np.argmin(d))
+    others = [x for j, x in enumerate(d) if j != k]
+    if d[k] <= cfg.track_tolerance_m and all(d[k] < 0.5 * x for x in others):
+        return options[k]
+    return None
+
+
+__all__ = ["NO_OVERLAP", "Choice", "MaskView", "choose", "hypotheses"]

@@ -84,6 +84,8 @@ class Association:
     R_cam_lidar: FloatArray | None
     score: float
     notes: list[str] = field(default_factory=list)
+    centre_lidar: FloatArray | None = None
+    """(3,) the camera centre the bearings fitted (lidar frame, metres; None: not fitted)."""
 
 
 def _angle_deg(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -262,6 +264,7 @@ def _misfits(used: list[int], a: Association, masks: list[MaskSummary], cam_b: F
     if len(used) >= 4:
         cen = np.array([a.choice[i].centroid for i in used])  # type: ignore[union-attr]
         R, c = fit_bearings(cen, cam_b[used], w, R)
+        a.centre_lidar = c
         d = cen - c
         lid = d / np.linalg.norm(d, axis=1, keepdims=True)
     a.R_cam_lidar = R

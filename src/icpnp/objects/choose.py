@@ -75,14 +75,22 @@ class MaskView:
 
 
 def hypotheses(
-    guesses: Sequence[FloatArray], R_bearings: FloatArray | None
+    guesses: Sequence[FloatArray],
+    R_bearings: FloatArray | None,
+    centre_lidar: FloatArray | None = None,
 ) -> list[tuple[str, FloatArray]]:
     """The extrinsics to project under: each guess, and the bearings' rotation placed at the
-    guess's camera centre (the lidar origin when there is no guess)."""
+    camera centre the bearings fitted (``centre_lidar``), else at the guess's camera centre
+    and at the lidar origin."""
     out = [("initial guess", np.asarray(G, float)) for G in guesses]
-    if R_bearings is not None:
-        centre = invert_T(np.asarray(guesses[0], float))[:3, 3] if guesses else np.zeros(3)
-        out.append(("bearings", make_T(R_bearings, -R_bearings @ centre)))
+    if R_bearings is None:
+        return out
+    centres = [] if centre_lidar is None else [np.asarray(centre_lidar, float)]
+    if guesses:
+        centres.append(invert_T(np.asarray(guesses[0], float))[:3, 3])
+    centres.append(np.zeros(3))
+    for c in centres[:2]:
+        out.append(("bearings", make_T(R_bearings, -R_bearings @ c)))
     return out
 
 
@@ -209,7 +217,8 @@ def choose(
     out = Choice(base, hypothesis="bearings only", overlaps=[float("nan")] * len(masks))
     R_b = association.R_cam_lidar if association is not None else None
     best: tuple[float, str, list[list[tuple[Overlap, Candidate]]]] | None = None
-    for name, T in hypotheses(guesses, R_b):
+    centre = association.centre_lidar if association is not None else None
+    for name, T in hypotheses(guesses, R_b, centre):
         table = _table(masks, candidates, camera, T, points, spacing_rad)
         pick = _assign(masks, table)
         scores = [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)]

@@ -21,8 +21,9 @@ from icpnp.geometry import transform_points
 
 FloatArray = NDArray[np.float64]
 
-MAX_POINTS = 1500
-"""A cluster's points are subsampled evenly to this many for the overlap (it is a ranking)."""
+MAX_POINTS = 20000
+"""A cluster's points are subsampled evenly to this many for the overlap (a near car has
+3-4k; subsampling a dense cluster would open gaps in its coverage)."""
 
 
 @dataclass(frozen=True)

@@ -87,6 +87,8 @@ def overlap(
     k = 2 * radius_px + 1
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     near_mask = cv2.dilate(roi, kernel).astype(bool)
+    ok &= np.isfinite(uv).all(axis=1)
+    uv = np.where(ok[:, None], uv, -1e6)  # no pixel (behind the camera): far off the image
     u = np.rint(uv[:, 0]).astype(np.int64)
     v = np.rint(uv[:, 1]).astype(np.int64)
     in_roi = ok & (u >= x0) & (u <= x1) & (v >= y0) & (v <= y1)

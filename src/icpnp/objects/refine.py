@@ -55,21 +55,24 @@ def refine_with_extrinsic(
         f, seg = frames[key[0]], ext.segmentation[key[0]]
         m8 = f.masks[key[1]].astype(np.uint8)
         dil, ero = cv2.dilate(m8, kernel).astype(bool), cv2.erode(m8, kernel).astype(bool)
-        uv, ok = camera.project(transform_points(T_cam_lidar, f.cloud.points))
-        ok &= camera.in_image(uv)
+        uv, valid = camera.project(transform_points(T_cam_lidar, f.cloud.points))
+        ok = valid & camera.in_image(uv)
         px = np.zeros((len(uv), 2), np.int64)
         px[ok] = np.rint(uv[ok]).astype(np.int64)
         in_dil = ok & dil[px[:, 1], px[:, 0]]
         in_ero = ok & ero[px[:, 1], px[:, 0]]
         # the cluster's points beyond an image border the mask touches cannot be judged: keep
-        beyond = ~ok & _beyond_touched_border(uv, f.masks[key[1]])
+        # (points behind the camera have no pixel: never "beyond" a border)
+        beyond = valid & ~ok & _beyond_touched_border(uv, f.masks[key[1]])
         own = idx[in_dil[idx] | beyond[idx]]
         if len(own) < cfg.min_cluster_points:
             continue
         r = np.linalg.norm(f.cloud.points, axis=1)
         lo, hi = np.percentile(r[own], [5, 95])
         others = np.nonzero(in_ero & (seg.labels >= 0) & (r >= lo - 0.5) & (r <= hi + 0.5))[0]
-        new = _visible(np.union1d(own, others), transform_points(T_cam_lidar, f.cloud.points), uv)
+        new = _visible(
+            np.union1d(own, others), transform_points(T_cam_lidar, f.cloud.points), uv, valid
+        )
         delta = len(np.setxor1d(new, idx))
         if delta:
             changed += delta
@@ -109,14 +112,20 @@ def _mask_cluster(
 
 
 def _visible(
-    idx: NDArray[np.int64], points_cam: FloatArray, uv: FloatArray, cell_px: int = 4
+    idx: NDArray[np.int64],
+    points_cam: FloatArray,
+    uv: FloatArray,
+    valid: NDArray[np.bool_],
+    cell_px: int = 4,
 ) -> NDArray[np.int64]:
     """Drop points the camera cannot see: farther along its rays than the nearest points that
     project near them (something behind the object that the offset lidar saw past its edge)."""
+    idx = idx[valid[idx] & np.isfinite(uv[idx]).all(axis=1)]
     if len(idx) == 0:
         return idx
     z = points_cam[idx, 2]
-    cells = np.floor(uv[idx] / cell_px).astype(np.int64)
+    # points far past a border (kept for a border-cut object) share the edge cells
+    cells = np.floor(np.clip(uv[idx], -4000.0, 8000.0) / cell_px).astype(np.int64)
     cells -= cells.min(axis=0)
     h, w = cells[:, 1].max() + 1, cells[:, 0].max() + 1
     zbuf = np.full((h + 2, w + 2), np.inf)

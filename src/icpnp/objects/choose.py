@@ -26,7 +26,8 @@ the finer cues:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -37,7 +38,7 @@ from icpnp.camera import Camera
 from icpnp.config import ExtractionConfig
 from icpnp.geometry import invert_T, make_T, transform_points
 from icpnp.objects.associate import Association, Candidate, MaskSummary
-from icpnp.objects.overlap import NO_OVERLAP, Overlap, dot_radius_px, overlap
+from icpnp.objects.overlap import NO_OVERLAP, MaskTarget, Overlap, dot_radius_px, overlap
 from icpnp.objects.tracks import TrackPoint, fit_track, off_track
 
 FloatArray = NDArray[np.float64]
@@ -66,12 +67,20 @@ class Choice:
     overlaps: list[float] = field(default_factory=list)
 
 
-@dataclass(frozen=True)
+@dataclass
 class MaskView:
-    """A mask with its summary, for projection."""
+    """A mask with its summary, for projection (its :class:`MaskTarget` made on first use)."""
 
     summary: MaskSummary
     mask: NDArray[np.bool_]
+    radius_px: int = 3
+    _target: MaskTarget | None = None
+
+    @property
+    def target(self) -> MaskTarget:
+        if self._target is None:
+            self._target = MaskTarget.of(self.mask, self.radius_px)
+        return self._target
 
 
 def hypotheses(
@@ -101,10 +110,11 @@ def _table(
     T: FloatArray,
     points: dict[str, FloatArray],
     spacing_rad: float,
+    max_points: int | None = None,
 ) -> list[list[tuple[Overlap, Candidate]]]:
-    """Overlap of every nearby cluster with every mask under T, best first."""
+    """Overlap of every nearby cluster with every mask under T, best first (each cluster's
+    points evenly subsampled to ``max_points``, when given: a ranking for the search)."""
     R = T[:3, :3]
-    radius = dot_radius_px(camera, spacing_rad)
     out = []
     for m in masks:
         s = m.summary
@@ -113,7 +123,10 @@ def _table(
             ang = np.degrees(np.arccos(np.clip(float((R @ c.bearing) @ s.bearing), -1.0, 1.0)))
             if ang > SEARCH_DEG + s.radius_deg:
                 continue
-            ov = overlap(points[s.frame][c.index], m.mask, camera, T, radius)
+            idx = c.index
+            if max_points is not None and len(idx) > max_points:
+                idx = idx[:: int(np.ceil(len(idx) / max_points))]
+            ov = overlap(points[s.frame][idx], m.target, camera, T)
             if ov.score > 0:
                 rows.append((ov, c))
         out.append(sorted(_unions(rows), key=lambda r: -r[0].score))
@@ -158,6 +171,43 @@ def _joined(parts: list[Candidate]) -> Candidate:
         directions=np.concatenate(dirs) if dirs else None,
         parts=tuple(sorted({lab for c in parts for lab in c.labels})),
     )
+
+
+POLISH_STEPS_DEG = (4.0, 2.0, 1.0, 0.5)
+"""Rotation steps of :func:`_polish`, coarse to fine."""
+POLISH_POINTS = 250
+"""Points per cluster while polishing (the full clusters decide afterwards)."""
+POLISH_EVALUATIONS = 60
+"""Most overlap evaluations :func:`_polish` spends on one hypothesis."""
+
+
+def _polish(T: FloatArray, quality: Callable[[FloatArray], float]) -> FloatArray:
+    """Turn a hypothesis about the camera's own axes, keeping its centre, while the mean
+    overlap grows (coordinate ascent, 4 to 0.5 degree steps). A guess that is a few degrees
+    off (KITTI-360's nominal axes: 5 deg of pitch, the camera 0.8 m ahead of the lidar)
+    projects the objects 50-90 px from their masks; a few steps bring them onto them. A
+    hypothesis under which no cluster overlaps any mask is left as it is."""
+    from scipy.spatial.transform import Rotation
+
+    best_T, best_q = T, quality(T)
+    if best_q <= 0.0:
+        return T
+    centre = invert_T(T)[:3, 3]
+    spent = 1
+    for step in POLISH_STEPS_DEG:
+        improved = True
+        while improved and spent < POLISH_EVALUATIONS:
+            improved = False
+            for axis, sign in itertools.product(range(3), (1.0, -1.0)):
+                turn = Rotation.from_rotvec(np.radians(step) * sign * np.eye(3)[axis]).as_matrix()
+                R = turn @ best_T[:3, :3]
+                cand = make_T(R, -R @ centre)
+                q = quality(cand)
+                spent += 1
+                if q > best_q + 1e-4:
+                    best_T, best_q, improved = cand, q, True
+                    break
+    return best_T
 
 
 def _assign(masks: list[MaskView], table: list[list[tuple[Overlap, Candidate]]]) -> list[int]:
@@ -211,6 +261,9 @@ def choose(
         cfg: ``min_overlap``, ``ambiguity_ratio``, ``track_tolerance_m``.
         spacing_rad: the lidar's sample spacing (disc size of a projected return).
     """
+    radius = dot_radius_px(camera, spacing_rad)
+    for m in masks:
+        m.radius_px, m._target = radius, None
     base: list[Candidate | None] = (
         list(association.choice) if association is not None else [None] * len(masks)
     )
@@ -218,11 +271,20 @@ def choose(
     R_b = association.R_cam_lidar if association is not None else None
     best: tuple[float, str, list[list[tuple[Overlap, Candidate]]]] | None = None
     centre = association.centre_lidar if association is not None else None
-    for name, T in hypotheses(guesses, R_b, centre):
-        table = _table(masks, candidates, camera, T, points, spacing_rad)
+
+    def evaluate(
+        T: FloatArray, max_points: int | None = None
+    ) -> tuple[float, float, list[list[tuple[Overlap, Candidate]]]]:
+        table = _table(masks, candidates, camera, T, points, spacing_rad, max_points)
         pick = _assign(masks, table)
         scores = [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)]
-        quality = float(np.median(scores)) if scores else 0.0
+        if not scores:
+            return 0.0, 0.0, table
+        return float(np.mean(scores)), float(np.median(scores)), table
+
+    for name, T0 in hypotheses(guesses, R_b, centre):
+        T = _polish(T0, lambda T: evaluate(T)[0])
+        _, quality, table = evaluate(T)
         if best is None or quality > best[0]:
             best = (quality, name, table)
     if best is None or best[0] < cfg.min_overlap:

@@ -191,7 +191,16 @@ def _candidates(
         sub = p[:: max(len(p) // 200, 1)]
         dirs = sub / np.linalg.norm(sub, axis=1, keepdims=True)
         out.append(
-            Candidate(stem, int(lab), idx, c, c / np.linalg.norm(c), solid, extent, directions=dirs)
+            Candidate(
+                stem,
+                int(lab),
+                idx,
+                c,
+                c / np.linalg.norm(c),
+                solid,
+                extent,
+                directions=dirs,
+            )
         )
     return out
 

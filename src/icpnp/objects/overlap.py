@@ -57,68 +57,93 @@ def dot_radius_px(camera: Camera, spacing_rad: float) -> int:
     return int(np.clip(np.ceil(0.6 * f * spacing_rad), 2, 15))
 
 
+@dataclass(frozen=True)
+class MaskTarget:
+    """What :func:`overlap` needs of a mask, computed once (it does not depend on the
+    extrinsic): its bounding box grown by the dot radius, the mask and its dilation there, and
+    the image sides it touches (grown along them by the radius)."""
+
+    box: tuple[int, int, int, int]
+    roi: NDArray[np.bool_]
+    near: NDArray[np.bool_]
+    kernel: NDArray[np.uint8]
+    radius_px: int
+    shape: tuple[int, int]
+    touched: tuple[NDArray[np.bool_] | None, ...]
+    """Bottom, top, right, left border lines where the mask (grown by the radius) touches."""
+
+    @classmethod
+    def of(cls, mask: NDArray[np.bool_], radius_px: int) -> MaskTarget:
+        h, w = mask.shape
+        ys, xs = np.nonzero(mask)
+        if len(xs) == 0:
+            xs, ys = np.zeros(1, np.int64), np.zeros(1, np.int64)
+        x0, x1 = max(int(xs.min()) - radius_px, 0), min(int(xs.max()) + radius_px, w - 1)
+        y0, y1 = max(int(ys.min()) - radius_px, 0), min(int(ys.max()) + radius_px, h - 1)
+        roi = mask[y0 : y1 + 1, x0 : x1 + 1]
+        k = 2 * radius_px + 1
+        kernel = np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)), np.uint8)
+        near = cv2.dilate(roi.astype(np.uint8), kernel).astype(bool)
+        box = np.ones(k)
+        touched = tuple(
+            (np.convolve(line.astype(float), box, mode="same") > 0) if line.any() else None
+            for line in (mask[-1], mask[0], mask[:, -1], mask[:, 0])
+        )
+        return cls((x0, y0, x1, y1), roi, near, kernel, radius_px, (h, w), touched)
+
+
 def overlap(
     points_lidar: FloatArray,
-    mask: NDArray[np.bool_],
+    target: MaskTarget | NDArray[np.bool_],
     camera: Camera,
     T_cam_lidar: FloatArray,
-    radius_px: int,
+    radius_px: int | None = None,
 ) -> Overlap:
-    """The overlap of a cluster's points (N, 3; lidar frame, metres) with a mask (H, W) under
-    T_cam_lidar (4, 4), each projected point drawn as a disc of ``radius_px``.
+    """The overlap of a cluster's points (N, 3; lidar frame, metres) with a mask under
+    T_cam_lidar (4, 4), each projected point drawn as a disc of the target's radius.
 
+    ``target`` is a :class:`MaskTarget` or an (H, W) bool mask (then ``radius_px`` is needed).
     Points beyond the image border count as inside when the mask touches that border (the
     object may continue out there: a lead car's bumper below the bottom edge).
     """
+    if not isinstance(target, MaskTarget):
+        target = MaskTarget.of(target, 3 if radius_px is None else radius_px)
     p = np.asarray(points_lidar, dtype=float)
     if len(p) > MAX_POINTS:
         p = p[:: int(np.ceil(len(p) / MAX_POINTS))]
+    if not target.roi.any():
+        return NO_OVERLAP
     pc = transform_points(T_cam_lidar, p)
     uv, ok = camera.project(pc)
+    ok &= np.isfinite(uv).all(axis=1)
     if not ok.any():
         return NO_OVERLAP
-    h, w = mask.shape
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return NO_OVERLAP
-    x0, x1 = max(xs.min() - radius_px, 0), min(xs.max() + radius_px, w - 1)
-    y0, y1 = max(ys.min() - radius_px, 0), min(ys.max() + radius_px, h - 1)
-    roi = mask[y0 : y1 + 1, x0 : x1 + 1].astype(np.uint8)
-    k = 2 * radius_px + 1
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    near_mask = cv2.dilate(roi, kernel).astype(bool)
-    ok &= np.isfinite(uv).all(axis=1)
     uv = np.where(ok[:, None], uv, -1e6)  # no pixel (behind the camera): far off the image
-    u = np.rint(uv[:, 0]).astype(np.int64)
-    v = np.rint(uv[:, 1]).astype(np.int64)
+    u = np.rint(np.clip(uv[:, 0], -1e6, 1e6)).astype(np.int64)
+    v = np.rint(np.clip(uv[:, 1], -1e6, 1e6)).astype(np.int64)
+    x0, y0, x1, y1 = target.box
     in_roi = ok & (u >= x0) & (u <= x1) & (v >= y0) & (v <= y1)
     hit = np.zeros(len(p), bool)
-    hit[in_roi] = near_mask[v[in_roi] - y0, u[in_roi] - x0]
-    hit |= ok & _beyond_touched_border(u, v, mask, radius_px)
-    inside = float(hit.mean())
-    dots = np.zeros_like(roi)
+    hit[in_roi] = target.near[v[in_roi] - y0, u[in_roi] - x0]
+    hit |= ok & _beyond_touched_border(u, v, target)
+    dots = np.zeros(target.roi.shape, np.uint8)
     dots[v[in_roi] - y0, u[in_roi] - x0] = 1
-    covered = cv2.dilate(dots, kernel).astype(bool) & roi.astype(bool)
-    coverage = float(covered.sum() / max(int(roi.sum()), 1))
+    covered = cv2.dilate(dots, target.kernel).astype(bool) & target.roi
+    coverage = float(covered.sum() / max(int(target.roi.sum()), 1))
     depth = float(np.median(pc[hit, 2])) if hit.any() else float("inf")
-    return Overlap(inside, coverage, depth)
+    return Overlap(float(hit.mean()), coverage, depth)
 
 
 def _beyond_touched_border(
-    u: NDArray[np.int64], v: NDArray[np.int64], mask: NDArray[np.bool_], radius_px: int
+    u: NDArray[np.int64], v: NDArray[np.int64], target: MaskTarget
 ) -> NDArray[np.bool_]:
-    """Pixels past an image side, within ``radius_px`` along it of where the mask touches it."""
-    h, w = mask.shape
-    box = np.ones(2 * radius_px + 1)
+    """Pixels past an image side, within the radius along it of where the mask touches it."""
+    h, w = target.shape
     out = np.zeros(len(u), bool)
     cols, rows = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-    for beyond, line, at in (
-        (v >= h, mask[-1], cols),
-        (v < 0, mask[0], cols),
-        (u >= w, mask[:, -1], rows),
-        (u < 0, mask[:, 0], rows),
+    for beyond, touched, at in zip(
+        (v >= h, v < 0, u >= w, u < 0), target.touched, (cols, cols, rows, rows), strict=True
     ):
-        if line.any():
-            touched = np.convolve(line.astype(float), box, mode="same") > 0
+        if touched is not None:
             out |= beyond & touched[at]
     return out

@@ -10,6 +10,7 @@ came from whole scans, and judges the result (:mod:`icpnp.quality`): the verdict
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -46,7 +47,7 @@ from icpnp.quality import (
 from icpnp.residuals import SilhouetteModel
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
-from icpnp.verdict import Check
+from icpnp.verdict import INFO, Check
 
 if TYPE_CHECKING:
     from icpnp.objects import Extraction
@@ -92,6 +93,7 @@ def calibrate(
     _check_method(method, start)
     say = progress or (lambda stage: None)
     t0 = time.perf_counter()
+    dataset, prepared = _prepare(dataset, cfg)
     if any(set(f.masks) - set(f.object_clouds) for f in dataset.frames):
         say(f"finding the objects in {len(dataset.frames)} scans")
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
@@ -130,7 +132,43 @@ def calibrate(
         result.extraction = extraction.summary()
         result.object_indices = dict(extraction.indices)
         result.checks = list(extraction.notes) + result.checks
+    result.checks = prepared + result.checks
     return result
+
+
+def _prepare(dataset: Dataset, cfg: CalibrationConfig) -> tuple[Dataset, list[Check]]:
+    """The observations chosen (``extraction.max_observations``) and the scans deskewed
+    (``extraction.deskew``) before extraction, with what was done as info checks."""
+    notes: list[Check] = []
+    ex = cfg.extraction
+    if ex.max_observations > 0:
+        from icpnp.selection import choose_observations, rect_of_mask
+
+        rects = [rect_of_mask(f.stem, n, m) for f in dataset.frames for n, m in f.masks.items()]
+        cam = dataset.camera
+        chosen = choose_observations(rects, cam.width, cam.height, ex.max_observations)
+        if not chosen.kept:
+            raise CalibrationError(
+                "no observation is usable: "
+                + "; ".join(f"{s}/{n}: {r}" for (s, n), r in chosen.reasons.items())
+            )
+        keep = set(chosen.kept)
+        frames = []
+        for f in dataset.frames:
+            masks = {n: m for n, m in f.masks.items() if (f.stem, n) in keep}
+            if masks:
+                frames.append(dataclasses.replace(f, masks=masks))
+        dataset = dataclasses.replace(dataset, frames=frames)
+        notes += [
+            Check("observation-selection", INFO, f"{s}/{n}: {r}")
+            for (s, n), r in sorted(chosen.reasons.items())
+        ]
+    if ex.deskew:
+        from icpnp.objects.ego import deskew_dataset
+
+        dataset, said = deskew_dataset(dataset, ex)
+        notes += [Check("deskew", INFO, line) for line in said]
+    return dataset, notes
 
 
 def _check_method(method: str, start: str | None) -> None:

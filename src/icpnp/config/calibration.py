@@ -289,6 +289,23 @@ class ExtractionConfig(Section):
     ambiguity_ratio: Annotated[float, Range(gt=0, le=1)] = 0.7
     """A second cluster at another depth whose overlap is at least this fraction of the best's
     makes the match ambiguous: the object's track decides, else the observation is dropped."""
+    max_observations: NonNegInt = 0
+    """Choose at most this many useful observations before extracting (0: use all):
+    :func:`icpnp.selection.choose_observations` leaves out masks cut by the image border or
+    under 24 px, then keeps the most varied in apparent size and image position; each
+    choice is reported (an info check)."""
+    deskew: bool = False
+    """Deskew every scan to the camera's instant before extraction (:mod:`icpnp.objects.ego`):
+    ego motion from registering consecutive scans, per-point time from the ``timestamp`` field
+    or the azimuth. For driving recordings whose scans are not motion compensated (KITTI raw);
+    KITTI odometry's scans already are."""
+    deskew_sweep_s: PosFloat = 0.1034
+    """Duration of one lidar turn, seconds (KITTI's HDL-64E: 103.4 ms)."""
+    deskew_seam_deg: Annotated[float, Range(ge=-180, le=180)] = 180.0
+    """Azimuth (atan2(y, x), degrees) where a sweep starts (KITTI: 180, the rear)."""
+    deskew_camera_offset_s: float = 0.0
+    """The camera's instant minus the middle of the sweep, seconds (KITTI raw triggers its
+    cameras at mid-sweep; image_02 is stamped 10.5 ms later)."""
     track_tolerance_m: PosFloat = 1.5
     """Consecutive frames (scans aligned on the static scene): an object's chosen clusters may
     leave its track (parked: one place; moving: constant velocity) by this much, metres (what

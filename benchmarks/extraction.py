@@ -5,6 +5,7 @@ Usage::
 
     python benchmarks/extraction.py --seeds 30            # precision / recall table
     python benchmarks/extraction.py --timing              # time per stage, 18k to 262k points
+    python benchmarks/extraction.py --real-timing         # a real KITTI scan vs simulated HDL-64
 
 Precision/recall are measured twice: on the extraction alone (association of clusters to masks,
 from an initial guess 45 deg / 0.5 m off), and on the object points a full ``calibrate`` ends
@@ -100,16 +101,72 @@ def timing(repeats: int) -> None:
         )
 
 
+def real_timing(repeats: int) -> None:
+    """One scan's extraction (segmentation: geometry, view cut, ground, clusters, candidates),
+    a real KITTI raw scan without a ring field (its lines recovered from the point order, timed
+    on its own) next to the simulated HDL-64 (ring field given), interleaved in one run."""
+    from pathlib import Path
+
+    from icpnp.config import ExtractionConfig
+    from icpnp.dataset.clouds.pointcloud import read_point_cloud
+    from icpnp.dataset.readers.scanlines import with_scan_lines
+    from icpnp.dataset.types import Frame
+    from icpnp.objects import segment_frame
+    from icpnp.objects.extract import _guesses
+
+    drive = Path(__file__).resolve().parents[2] / "shared/data/kitti-raw-0926-0009/2011_09_26"
+    scans = sorted((drive / "2011_09_26_drive_0009_sync/velodyne_points/data").glob("*.bin"))
+    if not scans:
+        print("(../shared/data is not present: no real scan to time)")
+        return
+    s = simulate(named_scenario("car", images=False), seed=1)
+    cam = s.dataset.camera
+    cfg = ExtractionConfig()
+    rng = np.random.default_rng(0)
+    sim_frame = s.dataset.frames[0]
+    rows: dict[str, list[float]] = {"rings": [], "kitti": [], "sim": []}
+    n_real = 0
+    for k in range(repeats):
+        raw = read_point_cloud(scans[k % len(scans)])
+        t0 = time.perf_counter()
+        cloud = with_scan_lines(raw)
+        rows["rings"].append(time.perf_counter() - t0)
+        n_real = len(cloud)
+        frame = Frame(scans[0].stem, cloud)
+        t0 = time.perf_counter()
+        segment_frame(frame, cam, _guesses(None, None), cfg, rng)
+        rows["kitti"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        segment_frame(sim_frame, cam, [s.T_cam_lidar_init], cfg, rng)
+        rows["sim"].append(time.perf_counter() - t0)
+    print("| scan | points | ring field | extraction of one scan (median, min) |")
+    print("|---|---|---|---|")
+    med = {k: (1e3 * float(np.median(v)), 1e3 * float(np.min(v))) for k, v in rows.items()}
+    print(
+        f"| KITTI raw 0926-0009 | {n_real:,} | recovered ({med['rings'][0]:.0f} ms) "
+        f"| {med['kitti'][0]:.0f} ms, {med['kitti'][1]:.0f} ms "
+        f"(+ lines {med['rings'][0]:.0f} ms) |"
+    )
+    print(
+        f"| simulated HDL-64 (car scene) | {len(sim_frame.cloud):,} | given "
+        f"| {med['sim'][0]:.0f} ms, {med['sim'][1]:.0f} ms |"
+    )
+    print(f"\n{repeats} interleaved runs")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--seeds", type=int, default=30)
     ap.add_argument("--timing", action="store_true")
+    ap.add_argument("--real-timing", action="store_true", help="a real KITTI scan vs the simulator")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--workers", type=int, default=max(mp.cpu_count(), 1))
     a = ap.parse_args()
-    if a.timing:
+    if a.real_timing:
+        real_timing(a.repeats)
+    elif a.timing:
         timing(a.repeats)
     else:
         precision_recall(a.seeds, a.workers)

@@ -57,9 +57,9 @@ def _wall(depth_m: float, half_w_m: float, half_h_m: float, step_m: float) -> np
     return np.stack([np.full(y.size, depth_m), y.ravel(), z.ravel()], 1)
 
 
-def _candidate(label: int, index: np.ndarray, pts: np.ndarray) -> Candidate:
+def _candidate(label: int, index: np.ndarray, pts: np.ndarray, solid_sr: float) -> Candidate:
     c = pts[index].mean(axis=0)
-    return Candidate("f", label, index, c, c / np.linalg.norm(c), 1e-3, 2.0)
+    return Candidate("f", label, index, c, c / np.linalg.norm(c), solid_sr, 2.0)
 
 
 def test_two_clusters_that_cover_the_mask_alike_are_dropped_with_the_reason():
@@ -74,11 +74,12 @@ def test_two_clusters_that_cover_the_mask_alike_are_dropped_with_the_reason():
     mask[
         int(uv[:, 1].min()) : int(uv[:, 1].max()) + 1, int(uv[:, 0].min()) : int(uv[:, 0].max()) + 1
     ] = True
-    cands = [
-        _candidate(0, np.arange(len(near)), pts),
-        _candidate(1, np.arange(len(near), len(pts)), pts),
-    ]
     view = MaskView(mask_summary("f", "car", mask, cam), mask)
+    solid = view.summary.solid_angle_sr
+    cands = [
+        _candidate(0, np.arange(len(near)), pts, solid),
+        _candidate(1, np.arange(len(near), len(pts)), pts, solid),
+    ]
     out = choose([view], {"f": cands}, None, [T], cam, {"f": pts}, {"f": None}, {"f": 0.0},
                  ExtractionConfig())  # fmt: skip
     assert out.chosen == [None]
@@ -87,6 +88,25 @@ def test_two_clusters_that_cover_the_mask_alike_are_dropped_with_the_reason():
     out = choose([view], {"f": cands[:1]}, None, [T], cam, {"f": pts}, {"f": None}, {"f": 0.0},
                  ExtractionConfig())  # fmt: skip
     assert out.chosen[0] is not None and out.chosen[0].label == 0
+
+
+def test_an_object_with_too_few_returns_is_dropped_for_good():
+    """A black car returns from its lights, plate and wheels only: its returns cover a third of
+    its mask, its scan lines end inside it. Dropped, with the reason, and settled."""
+    cam = _camera()
+    T = make_T(R_OPTICAL, np.zeros(3))
+    car = _wall(10.0, 1.0, 0.6, 0.05)
+    uv, _ = cam.project(car @ R_OPTICAL.T)
+    mask = np.zeros((480, 640), bool)
+    mask[
+        int(uv[:, 1].min()) : int(uv[:, 1].max()) + 1, int(uv[:, 0].min()) : int(uv[:, 0].max()) + 1
+    ] = True
+    view = MaskView(mask_summary("f", "car", mask, cam), mask)
+    sparse = _candidate(0, np.arange(len(car)), car, 0.3 * view.summary.solid_angle_sr)
+    out = choose([view], {"f": [sparse]}, None, [T], cam, {"f": car}, {"f": None}, {"f": 0.0},
+                 ExtractionConfig())  # fmt: skip
+    assert out.chosen == [None] and out.settled == {0}
+    assert any("returns cover 30%" in n for n in out.notes), out.notes
 
 
 def test_overlap_counts_points_past_a_border_the_mask_touches():

@@ -306,6 +306,10 @@ class ExtractionConfig(Section):
     deskew_camera_offset_s: float = 0.0
     """The camera's instant minus the middle of the sweep, seconds (KITTI raw triggers its
     cameras at mid-sweep; image_02 is stamped 10.5 ms later)."""
+    min_return_ratio: Annotated[float, Range(ge=0, le=1)] = 0.45
+    """An object whose returns (their scan-grid cells) cover less than this share of its mask's
+    solid angle is dropped: dark paint or glass left its outline unsampled (measured on KITTI
+    raw: a black car 0.28-0.39, other cars 0.6-1.25). 0 keeps every one."""
     track_tolerance_m: PosFloat = 1.5
     """Consecutive frames (scans aligned on the static scene): an object's chosen clusters may
     leave its track (parked: one place; moving: constant velocity) by this much, metres (what

@@ -65,6 +65,9 @@ class Choice:
     """Which cue decided: ``initial guess``, ``bearings`` (projection under the rotation the
     bearings fixed) or ``bearings only`` (no projection was confident)."""
     overlaps: list[float] = field(default_factory=list)
+    settled: set[int] = field(default_factory=set)
+    """Masks dropped for good (ambiguous, too few returns, off their track): a calibration
+    must not find them points again (:func:`icpnp.objects.refine_with_extrinsic`)."""
 
 
 @dataclass
@@ -294,7 +297,7 @@ def choose(
                 f"overlap {best[0]:.2f} < {cfg.min_overlap:.2f}): clusters chosen by their "
                 "bearings and sizes only"
             )
-        return _tracks(out, masks, poses, times_s, cfg)
+        return _tracks(_sparse(out, masks, cfg), masks, poses, times_s, cfg)
     _, name, table = best
     out.hypothesis = name
     pick = _assign(masks, table)
@@ -338,7 +341,29 @@ def choose(
                 f"{o2.depth_m:.1f} m cover the mask alike (overlap {ov.score:.2f} vs "
                 f"{o2.score:.2f})"
             )
-    return _tracks(out, masks, poses, times_s, cfg, ambiguous)
+    return _tracks(_sparse(out, masks, cfg), masks, poses, times_s, cfg, ambiguous)
+
+
+def _sparse(out: Choice, masks: list[MaskView], cfg: ExtractionConfig) -> Choice:
+    """Drop objects whose lidar returns cover too little of their mask's solid angle: black
+    paint and glass return nothing (KITTI raw's black car: 28-39% of its mask; grey, white and
+    silver cars 60-125%), so its scan lines end inside the object and the lidar silhouette is
+    not the outline the mask draws. Masks cut by the border are not judged (the lidar sees
+    past the border)."""
+    for i, m in enumerate(masks):
+        c, s = out.chosen[i], m.summary
+        if c is None or s.cut or s.solid_angle_sr <= 0:
+            continue
+        ratio = c.solid_angle_sr / s.solid_angle_sr
+        if ratio < cfg.min_return_ratio:
+            out.chosen[i] = None
+            out.settled.add(i)
+            out.notes.append(
+                f"{s.frame}/{s.name}: its lidar returns cover {ratio:.0%} of the mask's solid "
+                f"angle (< {cfg.min_return_ratio:.0%}; dark paint or glass returns nothing, so "
+                "the lidar does not sample its outline)"
+            )
+    return out
 
 
 def _position(c: Candidate, pose: FloatArray) -> FloatArray:
@@ -373,6 +398,8 @@ def _tracks(
         for i in [i for i in idx if i in ambiguous]:
             pick = _by_track(i, ambiguous[i], track, masks, poses, times_s, static, cfg)
             out.chosen[i] = pick if static else None
+            if out.chosen[i] is None:
+                out.settled.add(i)
             why = "the track decided" if out.chosen[i] is not None else "observation dropped"
             out.notes.append(f"{masks[i].summary.frame}/{name}: ambiguous; {why}")
         if not static:
@@ -382,6 +409,7 @@ def _tracks(
         bad, doubt = off_track(track, static, cfg.track_tolerance_m)
         for key, d in bad.items():
             out.chosen[key] = None
+            out.settled.add(key)
             what = "its frames disagree on where it is" if doubt else "off its track"
             out.notes.append(
                 f"{masks[key].summary.frame}/{name}: the chosen cluster is {d:.1f} m {what} "

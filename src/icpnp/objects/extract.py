@@ -81,6 +81,8 @@ class Extraction:
     refined: bool = False
     timings_s: dict[str, float] = field(default_factory=dict)
     notes: list[Check] = field(default_factory=list)
+    settled: set[tuple[str, str]] = field(default_factory=set)
+    """Dropped for good (ambiguous, too few returns, off its track): not found again."""
     hypothesis: str = "bearings only"
     """Which cue chose the clusters (:attr:`icpnp.objects.choose.Choice.hypothesis`)."""
 
@@ -284,6 +286,7 @@ def extract_objects(
     timings["associate"] = time.perf_counter() - t0
     ext = Extraction({}, {}, {}, seg, assoc, observer_static=static, timings_s=timings)
     ext.hypothesis = choice.hypothesis
+    ext.settled = {keys[i] for i in choice.settled}
     said = (assoc.notes if assoc is not None else []) + choice.notes
     for k, key in enumerate(keys):
         c = choice.chosen[k]

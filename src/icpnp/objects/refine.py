@@ -32,7 +32,9 @@ def refine_with_extrinsic(
     k = int(np.ceil(cfg.refine_margin_px if margin_px is None else margin_px))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     changed = 0
-    for key in list(ext.dropped):  # masks no cluster fitted: try again with the calibration
+    for key in [k for k in ext.dropped if k not in ext.settled]:
+        # masks no cluster fitted: try again with the calibration (not those dropped for good:
+        # ambiguous, too few returns, off their track)
         seed_idx = _mask_cluster(
             frames[key[0]],
             ext.segmentation[key[0]],

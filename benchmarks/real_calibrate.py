@@ -1,0 +1,114 @@
+"""icpnp end to end on the real sets of one rig each (issue #11, "what it must show").
+
+For each set (masks from the hand-drawn fixture boxes, see real_sets.py): calibrate from the
+nominal axes (no offset; KITTI's forward mounting ``+x-z``, SUSTech's front camera looks along
+lidar -y: ``-y-z``) and from the reference perturbed by 20 deg and 0.3 m per axis (random
+signs, seeds 0-4). Reported per run: observations with masks / used, the error against the
+set's reference (which is itself an estimate), the verdict, which cue associated the clusters,
+and the extraction's precision and recall against the reference-projected mask points (after
+the calibration's refinement). Rule of the issue: every run within 0.3 deg and 5 cm with PASS
+or WARN; none more than 1 deg or 15 cm off with PASS or WARN.
+
+Usage::
+
+    python benchmarks/real_calibrate.py [--sets kitti360-seq3000 ...] [--seeds 5]
+        [--max-observations N] [--deskew] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import multiprocessing as mp
+import time
+from typing import Any
+
+import numpy as np
+
+import real_sets
+from icpnp.calibrate import calibrate
+from icpnp.config import CalibrationConfig, ExtractionConfig
+from icpnp.errors import CalibrationError
+from icpnp.geometry import perturb_T_cam_lidar, pose_error
+
+MOUNTING = {"sustech-3cam-front": "-y-z"}
+
+
+def run(job: tuple[str, str, int, bool]) -> dict[str, Any]:
+    name, start, max_obs, deskew = job
+    logging.basicConfig(level=logging.ERROR)
+    ds, _ = real_sets.load(name)
+    T_ref = ds.T_cam_lidar_reference
+    assert T_ref is not None
+    cfg = CalibrationConfig(extraction=ExtractionConfig(max_observations=max_obs, deskew=deskew))
+    T0, mounting = None, MOUNTING.get(name)
+    if start != "nominal":
+        signs = np.random.default_rng(int(start)).choice([-1.0, 1.0], size=6)
+        T0, mounting = perturb_T_cam_lidar(T_ref, 20 * signs[:3], 0.3 * signs[3:]), None
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"set": name, "start": start, "masks": ds.n_observations()}
+    try:
+        r = calibrate(ds, T0, mounting=mounting, config=cfg)
+    except CalibrationError as err:
+        return out | {"error": str(err), "seconds": time.perf_counter() - t0}
+    e = pose_error(r.T_cam_lidar, T_ref)
+    pr = real_sets.precision_recall(ds, r.object_indices)
+    used = list(r.observations)
+    return out | {
+        "seconds": time.perf_counter() - t0,
+        "used": len(used),
+        "rot_deg": e.rotation_deg,
+        "trans_cm": 100 * e.translation_m,
+        "verdict": r.verdict,
+        "by": (r.extraction or {}).get("association_by", "-"),
+        "precision": float(np.mean([v[0] for v in pr.values()])) if pr else float("nan"),
+        "recall": float(np.mean([v[1] for v in pr.values()])) if pr else float("nan"),
+        "worst": min(pr.items(), key=lambda kv: kv[1][0])[0] if pr else None,
+        "reasons": [c.message[:100] for c in r.checks if c.level != "info"],
+        "edge_ratio": float(np.nanmedian([o.edge_rms_ratio for o in r.observations])),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--sets", nargs="*", default=list(real_sets.SETS))
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--max-observations", type=int, default=0)
+    ap.add_argument("--deskew", action="store_true")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args()
+    starts = ["nominal"] + [str(k) for k in range(a.seeds)]
+    jobs = [(s, st, a.max_observations, a.deskew) for s in a.sets for st in starts]
+    with mp.Pool(a.workers) as pool:
+        rows = pool.map(run, jobs)
+    print(
+        "| set | start | masks / used | error vs reference | verdict | edge / expected "
+        "| associated by | precision / recall | ok? |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(
+                f"| {r['set']} | {r['start']} | {r['masks']} / 0 | - | error: {r['error'][:80]} |"
+            )
+            continue
+        good = r["rot_deg"] <= 0.3 and r["trans_cm"] <= 5.0
+        bad = r["rot_deg"] > 1.0 or r["trans_cm"] > 15.0
+        usable = r["verdict"] in ("PASS", "WARN")
+        ok = "yes" if good and usable else ("WRONG AND USABLE" if bad and usable else "no")
+        print(
+            f"| {r['set']} | {r['start']} | {r['masks']} / {r['used']} "
+            f"| {r['rot_deg']:.2f} deg, {r['trans_cm']:.1f} cm | {r['verdict']} "
+            f"| {r['edge_ratio']:.1f}x | {r['by']} "
+            f"| {100 * r['precision']:.0f}% / {100 * r['recall']:.0f}% | {ok} |"
+        )
+    print()
+    for r in rows:
+        for why in r.get("reasons", []):
+            print(f"- {r['set']} {r['start']}: {why}")
+
+
+if __name__ == "__main__":
+    main()

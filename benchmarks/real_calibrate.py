@@ -12,7 +12,11 @@ or WARN; none more than 1 deg or 15 cm off with PASS or WARN.
 Usage::
 
     python benchmarks/real_calibrate.py [--sets kitti360-seq3000 ...] [--seeds 5]
-        [--max-observations N] [--deskew] [--workers 2]
+        [--max-observations N] [--deskew] [--workers 2] [--pictures docs/real]
+
+Pictures (``--pictures``): for the nominal run of each set, every frame with its mask outlines
+(green), the scan (grey) and the points selected for each object (red), projected with the
+reference extrinsic: a by-eye check that the selected points are the masked car.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import argparse
 import logging
 import multiprocessing as mp
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,8 +39,37 @@ from icpnp.geometry import perturb_T_cam_lidar, pose_error
 MOUNTING = {"sustech-3cam-front": "-y-z"}
 
 
-def run(job: tuple[str, str, int, bool]) -> dict[str, Any]:
-    name, start, max_obs, deskew = job
+def picture(ds: Any, indices: dict[tuple[str, str], np.ndarray], T: np.ndarray, out: Path) -> None:
+    """One image per frame: the mask outlines (green), every scan point in view as small grey
+    dots, and the points selected for each object as red dots, all projected with ``T``."""
+    import cv2
+
+    from icpnp.geometry import transform_points
+
+    out.mkdir(parents=True, exist_ok=True)
+    for f in ds.frames:
+        if f.image is None:
+            continue
+        img = f.image.copy()
+        uv, ok = ds.camera.project(transform_points(T, f.cloud.points))
+        ok &= ds.camera.in_image(uv)
+        for u, v in uv[ok][::3]:
+            img[int(v), int(u)] = (160, 160, 160)
+        for name, m in f.masks.items():
+            cs, _ = cv2.findContours(m.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            cv2.drawContours(img, cs, -1, (0, 255, 0), 1)
+            idx = indices.get((f.stem, name))
+            if idx is None:
+                continue
+            q, okq = ds.camera.project(transform_points(T, f.cloud.points[idx]))
+            okq &= ds.camera.in_image(q)
+            for u, v in q[okq]:
+                cv2.circle(img, (int(u), int(v)), 1, (0, 0, 255), -1)
+        cv2.imwrite(str(out / f"{f.stem}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+
+
+def run(job: tuple[str, str, int, bool, str]) -> dict[str, Any]:
+    name, start, max_obs, deskew, pictures = job
     logging.basicConfig(level=logging.ERROR)
     ds, _ = real_sets.load(name)
     T_ref = ds.T_cam_lidar_reference
@@ -53,6 +87,8 @@ def run(job: tuple[str, str, int, bool]) -> dict[str, Any]:
         return out | {"error": str(err), "seconds": time.perf_counter() - t0}
     e = pose_error(r.T_cam_lidar, T_ref)
     pr = real_sets.precision_recall(ds, r.object_indices)
+    if pictures and start == "nominal":
+        picture(ds, r.object_indices, T_ref, Path(pictures) / name)
     used = list(r.observations)
     return out | {
         "seconds": time.perf_counter() - t0,
@@ -78,9 +114,10 @@ def main() -> None:
     ap.add_argument("--max-observations", type=int, default=0)
     ap.add_argument("--deskew", action="store_true")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--pictures", default="", help="folder for overlays of the nominal runs")
     a = ap.parse_args()
     starts = ["nominal"] + [str(k) for k in range(a.seeds)]
-    jobs = [(s, st, a.max_observations, a.deskew) for s in a.sets for st in starts]
+    jobs = [(s, st, a.max_observations, a.deskew, a.pictures) for s in a.sets for st in starts]
     with mp.Pool(a.workers) as pool:
         rows = pool.map(run, jobs)
     print(

@@ -213,16 +213,21 @@ def kitti_raw(shared_data):
 
 
 def test_real_frame_the_right_cars_among_many(kitti_raw):
-    """KITTI raw frame 10: 30+ clusters in view (parked cars both sides, walls, trees, poles);
-    from the nominal axes the dark hatchback and the left black car get their own points."""
+    """KITTI raw frame 10: 20+ clusters in view (parked cars both sides, walls, trees, poles);
+    from the nominal axes the dark hatchback gets its own points. The black car on the left
+    returns from its lights, plate and wheels only (28% of its mask): dropped, and said why;
+    with the rule off, the points chosen for it are its own."""
     ds, how = kitti_raw.load("kitti-raw-0926-0009", ["0000000010", "0000000012"])
     assert how["0000000010/dark-hatchback"] == "box_mask"
     ext = extract_objects(ds, None)
     assert len(ext.segmentation["0000000010"].candidates) >= 20
-    pr = kitti_raw.precision_recall(ds, ext.indices)
-    for key in [("0000000010", "dark-hatchback"), ("0000000010", "left-black-car")]:
-        p, r, *_ = pr[key]
-        assert p >= 0.9 and r >= 0.85, (key, pr[key])
+    p, r, *_ = kitti_raw.precision_recall(ds, ext.indices)[("0000000010", "dark-hatchback")]
+    assert p >= 0.9 and r >= 0.85, (p, r)
+    assert "returns cover" in ext.dropped[("0000000010", "left-black-car")]
+    assert ("0000000010", "left-black-car") in ext.settled
+    ext = extract_objects(ds, None, config=ExtractionConfig(min_return_ratio=0.0))
+    p, r, *_ = kitti_raw.precision_recall(ds, ext.indices)[("0000000010", "left-black-car")]
+    assert p >= 0.9 and r >= 0.85, (p, r)
 
 
 def test_real_border_cut_object(kitti_raw):

@@ -29,6 +29,10 @@ FloatArray = NDArray[np.float64]
 
 BEARING_SIGMA_DEG = 3.0
 """Scale of bearing misfits in the association score."""
+ALTERNATIVES = 12
+"""How many next-best association rotations are kept for the projection to check."""
+ALTERNATIVE_SEPARATION_DEG = 3.0
+"""Alternatives closer than this to a kept rotation are the same hypothesis."""
 MISSING_COST = 20.0
 """Score of leaving a mask without a cluster (a misfit of ~4.5 sigma costs as much)."""
 
@@ -86,6 +90,10 @@ class Association:
     notes: list[str] = field(default_factory=list)
     centre_lidar: FloatArray | None = None
     """(3,) the camera centre the bearings fitted (lidar frame, metres; None: not fitted)."""
+    alternatives: list[FloatArray] = field(default_factory=list)
+    """Rotations R_cam_lidar (3, 3) of the next best associations, best first, each at least
+    :data:`ALTERNATIVE_SEPARATION_DEG` from the others: with one object per frame among 30
+    clusters, bearings alone often prefer a wrong association, which a projection exposes."""
 
 
 def _angle_deg(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -113,7 +121,10 @@ def _prior(R: FloatArray, guesses: list[FloatArray], max_deg: float) -> float:
     ang = min(
         float(np.degrees(np.arccos(np.clip((np.trace(G.T @ R) - 1) / 2, -1, 1)))) for G in guesses
     )
-    return 0.0 if ang <= max_deg else ((ang - max_deg) / 10.0) ** 2
+    # beyond the margin every degree costs like a bearing misfit: a 180-degree turn of a fan
+    # of bearings near the horizon fits them as well (KITTI-360: the best 12 associations were
+    # all 164-180 deg off with a 10-degree scale here)
+    return 0.0 if ang <= max_deg else ((ang - max_deg) / BEARING_SIGMA_DEG) ** 2
 
 
 def associate(
@@ -143,9 +154,15 @@ def associate(
     if len(usable) == 1 or _spread_deg(cam_b[usable]) < 3.0:
         return _single(masks, pools, usable, guesses, guess_margin_deg, notes)
     whole = [i for i in usable if not masks[i].cut]
-    i0, i1 = _farthest_pair(cam_b, whole if len(whole) >= 2 else usable)
+    anchors = _anchor_pairs(cam_b, whole if len(whole) >= 2 else usable)
     best: Association | None = None
-    for (_, c0), (_, c1) in itertools.product(pools[i0], pools[i1]):
+    tried: list[tuple[float, FloatArray]] = []
+    combos = (
+        (i0, i1, c0, c1)
+        for i0, i1 in anchors
+        for (_, c0), (_, c1) in itertools.product(pools[i0], pools[i1])
+    )
+    for i0, i1, c0, c1 in combos:
         if c0 is c1:
             continue
         R = kabsch(np.array([c0.bearing, c1.bearing]), cam_b[[i0, i1]])
@@ -169,11 +186,32 @@ def associate(
                 if cost < MISSING_COST:  # a bad fit costs more than leaving the mask unmatched
                     choice[i] = c
         cand = _score(masks, choice, pools, cam_b, guesses, guess_margin_deg)
+        if cand.R_cam_lidar is not None:
+            tried.append((cand.score, cand.R_cam_lidar))
         if best is None or cand.score < best.score:
             best = cand
     assert best is not None
     best.notes = notes + best.notes
+    best.alternatives = _distinct(tried, best.R_cam_lidar)
     return _drop_misfits(masks, best, max_misfit_deg, cam_b)
+
+
+def _distinct(tried: list[tuple[float, FloatArray]], R_best: FloatArray | None) -> list[FloatArray]:
+    """The best-scored rotations, each :data:`ALTERNATIVE_SEPARATION_DEG` from those kept (and
+    from the best's), at most :data:`ALTERNATIVES`."""
+    kept: list[FloatArray] = [] if R_best is None else [R_best]
+    out: list[FloatArray] = []
+    for _, R in sorted(tried, key=lambda t: t[0]):
+        if len(out) >= ALTERNATIVES:
+            break
+        if all(_rotation_deg(R, K) >= ALTERNATIVE_SEPARATION_DEG for K in kept):
+            kept.append(R)
+            out.append(R)
+    return out
+
+
+def _rotation_deg(A: FloatArray, B: FloatArray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1.0, 1.0))))
 
 
 def _score(
@@ -360,6 +398,30 @@ def _single(
 
 def _spread_deg(v: FloatArray) -> float:
     return float(_angle_deg(v[:, None, :], v[None, :, :]).max()) if len(v) > 1 else 0.0
+
+
+ANCHOR_PAIRS = 3
+"""Pairs of observations tried as the rotation's anchors (the farthest apart in the image
+first): an anchor whose object has no cluster of its own (a car joined to the hedge behind
+it, as on KITTI-360) makes every hypothesis of its pair wrong."""
+
+
+def _anchor_pairs(v: FloatArray, usable: list[int]) -> list[tuple[int, int]]:
+    """Up to :data:`ANCHOR_PAIRS` pairs, farthest apart first, no observation in two pairs
+    (when there are enough of them)."""
+    pairs = sorted(
+        itertools.combinations(usable, 2), key=lambda ab: -float(_angle_deg(v[ab[0]], v[ab[1]]))
+    )
+    out: list[tuple[int, int]] = []
+    seen: set[int] = set()
+    for a, b in pairs:
+        if len(out) >= ANCHOR_PAIRS:
+            break
+        if (a in seen or b in seen) and len(usable) >= 2 * ANCHOR_PAIRS:
+            continue
+        out.append((a, b))
+        seen |= {a, b}
+    return out
 
 
 def _farthest_pair(v: FloatArray, usable: list[int]) -> tuple[int, int]:

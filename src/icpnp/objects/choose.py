@@ -90,10 +90,12 @@ def hypotheses(
     guesses: Sequence[FloatArray],
     R_bearings: FloatArray | None,
     centre_lidar: FloatArray | None = None,
+    alternatives: Sequence[FloatArray] = (),
 ) -> list[tuple[str, FloatArray]]:
-    """The extrinsics to project under: each guess, and the bearings' rotation placed at the
+    """The extrinsics to project under: each guess; the bearings' rotation placed at the
     camera centre the bearings fitted (``centre_lidar``), else at the guess's camera centre
-    and at the lidar origin."""
+    and at the lidar origin; and the next-best bearing associations' rotations at the guess's
+    centre."""
     out = [("initial guess", np.asarray(G, float)) for G in guesses]
     if R_bearings is None:
         return out
@@ -103,6 +105,8 @@ def hypotheses(
     centres.append(np.zeros(3))
     for c in centres[:2]:
         out.append(("bearings", make_T(R_bearings, -R_bearings @ c)))
+    for R in alternatives:
+        out.append(("bearings", make_T(R, -R @ centres[-2 if len(centres) > 1 else -1])))
     return out
 
 
@@ -176,6 +180,9 @@ def _joined(parts: list[Candidate]) -> Candidate:
     )
 
 
+POLISHED = 3
+"""How many hypotheses other than the guesses (the best by their mean overlap as they are)
+are polished."""
 POLISH_STEPS_DEG = (4.0, 2.0, 1.0, 0.5)
 """Rotation steps of :func:`_polish`, coarse to fine."""
 POLISH_POINTS = 250
@@ -285,7 +292,13 @@ def choose(
             return 0.0, 0.0, table
         return float(np.mean(scores)), float(np.median(scores)), table
 
-    for name, T0 in hypotheses(guesses, R_b, centre):
+    alternatives = association.alternatives if association is not None else []
+    starts = hypotheses(guesses, R_b, centre, alternatives)
+    # the guesses polished, and of the others the most promising few as they are
+    given = [(name, T) for name, T in starts if name == "initial guess"]
+    others = [(name, T) for name, T in starts if name != "initial guess"]
+    ranked = sorted(((evaluate(T)[0], name, T) for name, T in others), key=lambda r: -r[0])
+    for name, T0 in given + [(name, T) for _, name, T in ranked[:POLISHED]]:
         T = _polish(T0, lambda T: evaluate(T)[0])
         _, quality, table = evaluate(T)
         if best is None or quality > best[0]:

@@ -68,7 +68,13 @@ def refine_with_extrinsic(
         beyond = valid & ~ok & _beyond_touched_border(uv, f.masks[key[1]])
         own = idx[in_dil[idx] | beyond[idx]]
         if len(own) < cfg.min_cluster_points:
-            continue
+            # the chosen cluster does not project into its mask under the calibration: it was
+            # the wrong one (a neighbour chosen under a few degrees of error): take the cluster
+            # the calibration puts there, or nothing
+            found = _mask_cluster(f, seg, key[1], camera, T_cam_lidar, cfg.min_cluster_points)
+            if found is None:
+                continue
+            own = found
         r = np.linalg.norm(f.cloud.points, axis=1)
         lo, hi = np.percentile(r[own], [5, 95])
         others = np.nonzero(in_ero & (seg.labels >= 0) & (r >= lo - 0.5) & (r <= hi + 0.5))[0]

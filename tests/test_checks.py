@@ -214,6 +214,25 @@ def test_a_nan_sigma_is_undetermined_not_pass(rpy, xyz):
     assert "undetermined" in {c.code for c in checks} and verdict_of(checks) == "FAIL"
 
 
+def test_a_camera_metres_from_the_guess_fails_and_a_real_rig_offset_does_not():
+    """SUSTech's front camera from its nominal axes once ended 5.5 m off with a WARN; the
+    camera centre (-R^T t) moved from the guess's is what the check measures, not t itself."""
+    from icpnp.geometry import make_T
+
+    T0, unc, cfg = np.eye(4), _unc((0.1,) * 3, (0.01,) * 3), QualityConfig()
+    R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    near = make_T(R, -R @ np.array([0.9, 0.3, -0.2]))  # KITTI-360's 0.98 m: fine
+    far = make_T(R, -R @ np.array([-3.2, -1.1, 4.1]))
+    turned_only = make_T(R, np.zeros(3))
+    for T in (near, turned_only):
+        assert "init-offset" not in {
+            c.code for c in result_checks([_report()], unc, T, T0, True, cfg)
+        }
+    checks = result_checks([_report()], unc, far, T0, True, cfg)
+    (c,) = [c for c in checks if c.code == "init-offset"]
+    assert c.level == FAIL and "5.3 m" in c.message and verdict_of(checks) == "FAIL"
+
+
 def test_no_or_nan_iou_and_no_edges_fail_with_a_readable_reason():
     T, unc, cfg = np.eye(4), _unc((0.1,) * 3, (0.01,) * 3), QualityConfig()
     for reports in ([], [_report(iou=float("nan"))]):

@@ -159,6 +159,10 @@ class QualityConfig(Section):
     """The result may turn this far from the given initial guess or mounting; beyond, it is
     marked failed (a wrong mounting, or the object's points are not what the camera sees).
     Not checked with ``--mounting all``."""
+    max_init_offset_m: PosFloat = 2.0
+    """The camera may end this far (metres, its centre in the lidar frame) from where the initial
+    guess or mounting puts it (the mountings: at the lidar); beyond, the result is marked failed
+    (the object's points are not what the camera sees). Real rigs here: 0.2-0.9 m."""
     max_sigma_rotation_deg: PosFloat = 0.3
     """Geometry is 'weak' when a rotation axis's standard deviation exceeds this, degrees."""
     max_sigma_translation_m: PosFloat = 0.02

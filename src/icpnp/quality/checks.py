@@ -90,6 +90,7 @@ def result_checks(
                     "are not the masked object; try --mounting all if the mounting is unknown",
                 )
             )
+    out += _offset_check(T, T0, cfg)
     for r in reports:
         if r.in_image_fraction < 0.5:
             out.append(
@@ -101,6 +102,28 @@ def result_checks(
             )
     out += _uncertainty_checks(unc, cfg)
     return out
+
+
+def _offset_check(T: FloatArray, T0: FloatArray, cfg: QualityConfig) -> list[Check]:
+    """FAIL when the camera ends farther than ``max_init_offset_m`` from where the initial
+    guess/mounting puts it (camera centres in the lidar frame, ``-R^T t``). Measured on
+    SUSTech's front camera from its nominal axes: a fit of two small far vans and one poorly
+    fitting SUV put the camera 5.5 m (11 deg) off with every other check at most WARN."""
+    centre = -T[:3, :3].T @ T[:3, 3]
+    centre0 = -T0[:3, :3].T @ T0[:3, 3]
+    moved = float(np.linalg.norm(centre - centre0))
+    if moved <= cfg.max_init_offset_m:
+        return []
+    return [
+        Check(
+            "init-offset",
+            FAIL,
+            f"the camera ends {moved:.1f} m from where the initial guess/mounting puts it "
+            f"(limit {cfg.max_init_offset_m:.1f} m): the lidar points are probably not the "
+            "masked objects (raise quality.max_init_offset_m for a camera that far from its "
+            "lidar)",
+        )
+    ]
 
 
 def _uncertainty_checks(unc: Uncertainty, cfg: QualityConfig) -> list[Check]:

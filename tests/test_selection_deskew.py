@@ -47,7 +47,10 @@ def test_choose_and_read_decodes_only_the_chosen_frames(shared_data, tmp_path):
     file = tmp_path / "boxes.json"
     file.write_text(json.dumps(plain))
     ds, sel = choose_and_read(drive, ReadOptions(boxes=file), 3, (1242, 375))
-    assert len(sel.kept) == 3 and len(ds.frames) <= 3
+    got = {(f.stem, n) for f in ds.frames for n in f.masks}
+    assert got == set(sel.kept) and len(got) == 3 and len(ds.frames) <= 3, sel.reasons
+    # GrabCut refuses some of these boxes (dark cars on dark asphalt): replaced, and said
+    assert any("gave no mask" in r for r in sel.reasons.values()), sel.reasons
     assert {f.stem for f in ds.frames} <= set(sel.stems())
     assert all("cut by the image border" in r for k, r in sel.reasons.items() if k[1] == "audi")
     with pytest.raises(ConfigError):

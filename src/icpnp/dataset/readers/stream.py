@@ -18,7 +18,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from icpnp.dataset.masks.boxes import read_boxes
+from icpnp.dataset.masks.boxes import Box, read_boxes
 from icpnp.dataset.types import Dataset, ReadOptions
 from icpnp.errors import ConfigError
 from icpnp.selection import Rect, Selection, choose_observations
@@ -44,13 +44,13 @@ def choose_and_read(
         allow_cut: keep observations cut by the image border as candidates.
     Returns:
         The dataset of the chosen observations (boxes turned into masks by the reader's box
-        path) and the selection with a reason for every observation.
+        path) and the selection with a reason for every observation. A chosen box that gives
+        no mask is left out with that reason and the choice is made again without it (at most
+        :data:`MAX_ROUNDS` reads), so the observations kept are those with masks.
     Raises:
         ConfigError: no box file, or ``n_max`` below 1.
         DatasetError: from the box file or the reader.
     """
-    from icpnp.dataset import load_dataset
-
     if options.boxes is None:
         raise ConfigError("choosing observations needs a box file (ReadOptions.boxes)")
     if n_max < 1:
@@ -61,8 +61,38 @@ def choose_and_read(
         for stem, bs in boxes.items()
         for b in bs
     ]
-    chosen = choose_observations(rects, image_size[0], image_size[1], n_max, allow_cut=allow_cut)
-    keep = set(chosen.kept)
+    refused: dict[tuple[str, str], str] = {}
+    dataset: Dataset | None = None
+    for _ in range(MAX_ROUNDS):
+        dataset = None  # the last round's frames go before the next are read
+        pool = [r for r in rects if (r.stem, r.name) not in refused]
+        chosen = choose_observations(pool, image_size[0], image_size[1], n_max, allow_cut=allow_cut)
+        dataset = _read_chosen(path, options, format, boxes, set(chosen.kept))
+        got = {(f.stem, n) for f in dataset.frames for n in f.masks}
+        missing = [k for k in chosen.kept if k not in got]
+        refused.update({k: "left out: its box gave no mask (GrabCut refused it)" for k in missing})
+        if not missing or len(pool) - len(missing) <= len(got):
+            break  # every choice has its mask, or no candidate is left to replace them
+    kept = [k for k in chosen.kept if k not in refused]
+    assert dataset is not None
+    return dataset, Selection(kept, {**chosen.reasons, **refused})
+
+
+MAX_ROUNDS = 10
+"""Rounds of choosing again when boxes of the chosen observations give no mask (GrabCut refuses
+a grey car on grey pavement): each round reads at most ``n_max`` frames, one dataset at a time."""
+
+
+def _read_chosen(
+    path: str | os.PathLike[str],
+    options: ReadOptions,
+    format: str | None,
+    boxes: dict[str, list[Box]],
+    keep: set[tuple[str, str]],
+) -> Dataset:
+    """The dataset read with a box file of only the ``keep`` observations."""
+    from icpnp.dataset import load_dataset
+
     subset = {
         stem: [{"name": b.name, "box_px": list(b.box_px)} for b in bs if (stem, b.name) in keep]
         for stem, bs in boxes.items()
@@ -71,8 +101,7 @@ def choose_and_read(
     with tempfile.TemporaryDirectory(prefix="icpnp-boxes-") as tmp:
         file = Path(tmp) / "chosen_boxes.json"
         file.write_text(json.dumps(subset))
-        dataset = load_dataset(path, format, dataclasses.replace(options, boxes=file))
-    return dataset, chosen
+        return load_dataset(path, format, dataclasses.replace(options, boxes=file))
 
 
 __all__ = ["choose_and_read"]

@@ -248,22 +248,25 @@ def merge_fragments(
     order = np.argsort(-counts, kind="stable")
     rank[order] = np.arange(len(uniq))
     out = labels.copy()
-    trees: dict[int, cKDTree] = {}
+    targets: set[int] = set()  # clusters others may join (kept, 30+ points)
+    trees: dict[int, cKDTree] = {}  # built when first measured: most never are
     for k in order:
         n = int(counts[k])
         target = None
         for b in sorted(near.get(int(k), ()), key=lambda j: rank[j]):
             if rank[b] >= rank[k]:
                 break
-            if b not in trees or n > max_ratio * counts[b]:
+            if b not in targets or n > max_ratio * counts[b]:
                 continue
+            if b not in trees:
+                trees[b] = cKDTree(points[members[b]])
             d, _ = trees[b].query(points[members[k]], distance_upper_bound=max_gap_m)
             if np.isfinite(d).any():
                 target = b
                 break
         if target is None:
             if n >= 30:
-                trees[int(k)] = cKDTree(points[members[k]])
+                targets.add(int(k))
         else:
             out[members[k]] = uniq[target]
     return out
@@ -308,8 +311,17 @@ def regrow(
     """Give near-ground points that touch a cluster back to it (wheels, feet, bumpers)."""
     out = labels.copy()
     cand = np.nonzero(in_range & ground.mask & (ground.height >= cfg.regrow_height_m))[0]
+    if len(cand) == 0:
+        return out
+    # only cluster points within the radius of some candidate can be one's nearest: the tree
+    # is built on those (a KITTI scan: ~50k clustered points, a few thousand near the ground)
+    clustered = np.nonzero(out >= 0)[0]
+    d_cand, _ = cKDTree(points[cand]).query(points[clustered], distance_upper_bound=REGROW_RADIUS_M)
+    near = np.zeros(len(points), dtype=bool)
+    near[clustered[np.isfinite(d_cand)]] = True
+    near[cand] = True  # a candidate given to a cluster reaches the next pass's candidates
     for _ in range(3):  # a few passes: from a cluster down to its wheels' lowest returns
-        have = np.nonzero(out >= 0)[0]
+        have = np.nonzero((out >= 0) & near)[0]
         if len(cand) == 0 or len(have) == 0:
             break
         dist, j = cKDTree(points[have]).query(points[cand], distance_upper_bound=REGROW_RADIUS_M)

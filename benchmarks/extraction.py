@@ -151,7 +151,42 @@ def real_timing(repeats: int) -> None:
         f"| simulated HDL-64 (car scene) | {len(sim_frame.cloud):,} | given "
         f"| {med['sim'][0]:.0f} ms, {med['sim'][1]:.0f} ms |"
     )
-    print(f"\n{repeats} interleaved runs")
+    print(f"\n{repeats} interleaved runs\n")
+    stages = _stage_times(Frame(scans[0].stem, with_scan_lines(read_point_cloud(scans[0]))), cam)
+    print("| stage of the KITTI scan (segment_frame's steps) | median |")
+    print("|---|---|")
+    for name, ms in stages.items():
+        print(f"| {name} | {ms:.0f} ms |")
+
+
+def _stage_times(frame: Any, cam: Any, repeats: int = 5) -> dict[str, float]:
+    """Median time of each of ``segment_frame``'s steps on one scan, milliseconds."""
+    from icpnp.config import ExtractionConfig
+    from icpnp.objects.extract import _candidates, _guesses, in_view
+    from icpnp.objects.segment import cluster, merge_fragments, regrow, remove_ground
+    from icpnp.silhouette import ScanGeometry
+
+    cfg, pts, ring = ExtractionConfig(), frame.cloud.points, frame.cloud.field("ring")
+    times: dict[str, list[float]] = {}
+
+    def timed(name: str, f: Any, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        out = f(*args)
+        times.setdefault(name, []).append(1e3 * (time.perf_counter() - t0))
+        return out
+
+    for _ in range(repeats):
+        geometry = timed("scan geometry (beam table)", ScanGeometry.from_cloud, frame.cloud)
+        view = timed("in-view cut", in_view, pts, cam, _guesses(None, None), cfg)
+        r = np.linalg.norm(pts, axis=1)
+        in_range = (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
+        rng = np.random.default_rng(0)
+        ground = timed("ground", remove_ground, pts, cfg, rng, in_range)
+        labels = timed("clusters", cluster, pts, view & ~ground.mask, geometry, ring, cfg)
+        labels = timed("merge fragments", merge_fragments, pts, labels, cfg.fragment_gap_m, 0.25)
+        labels = timed("regrow", regrow, pts, labels, ground, view, cfg)
+        timed("candidates", _candidates, frame.stem, pts, labels, geometry, ring, cfg)
+    return {k: float(np.median(v)) for k, v in times.items()}
 
 
 def main() -> None:

@@ -5,8 +5,8 @@ everywhere or in one frame, one frame's mask shifted, a lidar range offset, a li
 offset while the object moves. Every scene (new noise, placement and mounting per seed) is
 calibrated from the true extrinsic with the simulator's object points, and its error (in the
 covariance's axes) is divided by the sigma it reports: the RMS of these ratios should be about 1
-(the target is <= 1.3). The same runs with the model-error part of the covariance switched off
-(``quality.model_*`` = 0) are the baseline, in the same table. The last columns count how often
+(the target is <= 1.3). The same scenes solved without the model errors (no shared mask dilation
+estimated, noise-only sigmas) are the baseline, in the same table. The last columns count how often
 each model-error check fired (``mask-bias``, ``mask-offset``, ``range-bias``) and the verdicts.
 
 Usage::
@@ -55,18 +55,13 @@ ERRORS: dict[str, dict[str, Any]] = {
 }
 """Model errors (ScenarioConfig overrides); one-frame errors hit frame ``seed % n_frames``."""
 
-NO_MODEL_ERRORS = {
-    "quality.model_mask_shift_px": 0.0,
-    "quality.model_mask_dilation_px": 0.0,
-    "quality.model_all_masks_shift_px": 0.0,
-    "quality.model_all_masks_dilation_px": 0.0,
-    "quality.model_range_bias_m": 0.0,
-}
+NO_MODEL_ERRORS = {"quality.model_errors": False, "objective.estimate_mask_dilation": False}
+"""The baseline: noise-only sigmas, no shared mask dilation estimated (icpnp before)."""
 CHECKS = ("mask-bias", "mask-offset", "range-bias")
 
 
-def trial(args: tuple[str, str, int]) -> dict[str, Any]:
-    base, error, seed = args
+def trial(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+    base, error, seed, changes = args
     scenario, kw = BASES[base]
     cfg0 = named_scenario(scenario, **kw)
     overrides = dict(ERRORS[error])
@@ -76,7 +71,7 @@ def trial(args: tuple[str, str, int]) -> dict[str, Any]:
     obs = truth_observations(s)
     out: dict[str, Any] = {"base": base, "error": error, "seed": seed}
     for name, cfg in (
-        ("model", CalibrationConfig()),
+        ("model", override(CalibrationConfig(), changes)),
         ("noise only", override(CalibrationConfig(), NO_MODEL_ERRORS)),
     ):
         r = solve(obs, s.dataset.camera, s.T_cam_lidar_true, start="given", config=cfg)
@@ -101,11 +96,21 @@ def main() -> None:
     ap.add_argument("--bases", nargs="*", default=list(BASES), choices=list(BASES))
     ap.add_argument("--errors", nargs="*", default=list(ERRORS), choices=list(ERRORS))
     ap.add_argument("--workers", type=int, default=max(mp.cpu_count(), 1))
+    ap.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config changes, e.g. quality.covariance_inflation=1.2 (the model-error runs only)",
+    )
     a = ap.parse_args()
-    jobs = [(b, e, 7000 + k) for b in a.bases for e in a.errors for k in range(a.seeds)]
+    changes = {k: float(v) for k, v in (item.split("=", 1) for item in a.set)}
+    jobs = [(b, e, 7000 + k, changes) for b in a.bases for e in a.errors for k in range(a.seeds)]
     with mp.Pool(a.workers) as pool:
         rows = list(pool.imap_unordered(trial, jobs))
     print(f"RMS of error / reported sigma (1 = honest; target <= 1.3), {a.seeds} seeds per case")
+    if changes:
+        print(f"config changes: {changes}")
     print(
         "| base | model error | with model errors | noise only | worst axis | median error | "
         + " | ".join(CHECKS)

@@ -39,6 +39,7 @@ from icpnp.quality import (
     data_checks,
     minimum_check,
     model_error_checks,
+    model_error_prior,
     observation_report,
     result_checks,
     uncertainty,
@@ -121,6 +122,7 @@ def calibrate(
             cfg.solver,
             result.uncertainty,
             cfg.quality.bootstrap_samples,
+            mask_dilation_px=result.mask_dilation_px or 0.0,
         )
         result.uncertainty.bootstrap = boot
         result.checks += bootstrap_check(boot, len(observations), cfg.quality)
@@ -317,15 +319,16 @@ def assess(
     T = trace.T_cam_lidar
     reports = [observation_report(o, camera, T, cfg.objective.mask_sigma_px) for o in obs]
     model = SilhouetteModel(obs, camera, cfg.objective)
-    problem = model.problem(T)
+    problem = model.problem(T, mask_dilation_px=trace.mask_dilation_px or 0.0)
     robust = fine_kernel(cfg.objective)
     unc = uncertainty(
         problem,
         T,
         robust,
         cfg.quality.covariance_inflation,
-        None,  # model_error_prior(cfg.quality): enabled with its benchmark
+        model_error_prior(cfg.quality, cfg.objective) if cfg.quality.model_errors else None,
         [o.label for o in obs],
+        trace.mask_dilation_px,
     )
     checks: list[Check] = result_checks(
         reports, unc, T, T0, trace.converged, cfg.quality, check_deviation, why=trace.message
@@ -346,4 +349,5 @@ def assess(
         T_init=T0,
         start={},
         checks=checks,
+        mask_dilation_px=trace.mask_dilation_px,
     )

@@ -38,6 +38,8 @@ class CalibrationResult:
         timings_s: seconds per stage.
         extraction: summary of the object extraction (when the points came from whole scans).
         object_indices: (frame, object) -> indices of the object's points in the frame's scan.
+        mask_dilation_px: the outline offset shared by every mask, estimated with the
+            extrinsic (masks drawn too wide: positive), pixels; None when not estimated.
     """
 
     T_cam_lidar: FloatArray
@@ -53,6 +55,7 @@ class CalibrationResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     extraction: dict[str, Any] = field(default_factory=dict)
     object_indices: dict[tuple[str, str], NDArray[np.int64]] = field(default_factory=dict)
+    mask_dilation_px: float | None = None
 
     def _messages(self, level: str) -> list[str]:
         return [c.message for c in self.checks if c.level == level]
@@ -118,6 +121,7 @@ class CalibrationResult:
             "observations": [o.as_dict() for o in self.observations],
             "mean_iou": self.mean_iou,
             "uncertainty": self.uncertainty.as_dict(),
+            "mask_dilation_px": self.mask_dilation_px,
             "T_init": self.T_init.tolist(),
             "start": self.start,
             "verdict": self.verdict,

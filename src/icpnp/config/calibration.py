@@ -69,6 +69,13 @@ class ObjectiveConfig(Section):
     """The hinge uses at most this many of an observation's points (an even subsample)."""
     miss_weight: NonNegFloat = 1.0
     """Weight of the 'first ray past each edge projects outside the mask' hinge term."""
+    estimate_mask_dilation: bool = True
+    """The default method's last stage also estimates one outline offset shared by every mask
+    (a segmenter that draws outlines too wide or too narrow), with ``mask_dilation_prior_px``
+    as its prior; the paper's methods do not (their sigmas allow for it instead)."""
+    mask_dilation_prior_px: PosFloat = 1.5
+    """Prior standard deviation of that shared outline offset, pixels (also what the sigmas
+    allow for when it is not estimated)."""
     coverage_weight: NonNegFloat = 1.0
     """Weight of the coarse stage's 'mask outline is covered by the projection' term."""
 
@@ -167,15 +174,17 @@ class QualityConfig(Section):
     """Standard deviations from the Jacobian are multiplied by this: edge errors correlate more
     than the noise model says (mask noise along the outline, pixel staircases), and over repeated
     simulated noise the errors came out 1.3-1.9x the model's sigmas (benchmarks/uncertainty.py)."""
-    model_mask_shift_px: NonNegFloat = 0.5
+    model_errors: bool = True
+    """The sigmas allow for the model errors below (errors the solve does not estimate, which
+    do not average out over frames); off: the noise part only."""
+    model_mask_shift_px: NonNegFloat = 1.0
     """Model error the sigmas allow for: each observation's mask shifted by this much (one
-    sigma, pixels; a segmenter's or a sync error). 0 leaves it out."""
+    sigma, pixels; a segmenter's error, or lidar and camera out of sync while the object moves:
+    10 ms at 1 m/s is 2 px at 3 m). 0 leaves it out."""
     model_mask_dilation_px: NonNegFloat = 0.5
     """Model error: each observation's outline drawn this much too far out or in (pixels)."""
     model_all_masks_shift_px: NonNegFloat = 0.3
     """Model error: every mask shifted alike (a pixel-centre convention), pixels."""
-    model_all_masks_dilation_px: NonNegFloat = 0.5
-    """Model error: every outline too wide or too narrow alike (a segmenter's habit), pixels."""
     model_range_bias_m: NonNegFloat = 0.01
     """Model error: every lidar range offset alike, metres."""
     model_error_warn_sigma: PosFloat = 3.0

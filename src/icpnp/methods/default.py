@@ -8,6 +8,11 @@
    start.
 3. The result that scores best on the coarse objective (which includes coverage, so it penalises
    a fit that leaves part of a mask uncovered) is the estimate.
+4. With ``objective.estimate_mask_dilation``, one outline offset shared by every mask (a
+   segmenter that draws outlines too wide or narrow) is estimated with the extrinsic: a
+   Gauss-Newton step on it with the pose marginalised out and its prior
+   (``objective.mask_dilation_prior_px``), then the fine solve again, twice. Frames at several
+   distances separate it from the depth; where they do not, the prior keeps it near zero.
 """
 
 from __future__ import annotations
@@ -18,7 +23,13 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.config import CalibrationConfig
 from icpnp.geometry import rotation_angle_deg
-from icpnp.methods.lm import LMResult, coarse_kernel, fine_kernel, levenberg_marquardt
+from icpnp.methods.lm import (
+    LMResult,
+    RobustKernel,
+    coarse_kernel,
+    fine_kernel,
+    levenberg_marquardt,
+)
 from icpnp.methods.trace import MethodTrace
 from icpnp.observations import Observation
 from icpnp.residuals import SilhouetteModel
@@ -73,6 +84,9 @@ def solve_default(
             best = (score.cost, r, f2)
     assert best is not None
     _, r_coarse, r_fine = best
+    dilation = None
+    if cfg.objective.estimate_mask_dilation:
+        r_fine, dilation = _with_mask_dilation(model, r_fine, cfg)
     history = [
         {"stage": 0.0, "iteration": float(k), "cost": c} for k, c in enumerate(r_coarse.history)
     ]
@@ -85,4 +99,50 @@ def solve_default(
         r_coarse.iterations + r_fine.iterations,
         history,
         "" if r_fine.converged else "no convergence in the fine stage",
+        dilation,
     )
+
+
+DILATION_ROUNDS = 2
+"""Dilation steps, each followed by a fine solve (the coupling with the pose is mild)."""
+
+
+def _with_mask_dilation(
+    model: SilhouetteModel, fine_run: LMResult, cfg: CalibrationConfig
+) -> tuple[LMResult, float]:
+    """Estimate the shared mask dilation with the extrinsic (step 4 of the module docstring)."""
+    robust = fine_kernel(cfg.objective)
+    T, e, run = fine_run.T_cam_lidar, 0.0, fine_run
+    for _ in range(DILATION_ROUNDS):
+        e = e + _dilation_step(model, T, e, robust, cfg)
+        problem = model.problem(T, mask_dilation_px=e)
+        run = levenberg_marquardt(problem, T, robust, cfg.solver.max_iterations, cfg.solver)
+        T = run.T_cam_lidar
+    return run, float(e)
+
+
+def _dilation_step(
+    model: SilhouetteModel, T: FloatArray, e: float, robust: RobustKernel, cfg: CalibrationConfig
+) -> float:
+    """Gauss-Newton step on the shared dilation e with the pose marginalised:
+    (a'Wa - a'WJ H^-1 J'Wa + n/s^2) de = -(a'Wr - a'WJ H^-1 J'Wr) - n e/s^2, where a = dr/de,
+    n the noise scale of the residuals and s the prior sigma."""
+    problem = model.problem(T, mask_dilation_px=e)
+    lin = problem.linearize(T)
+    rows = lin.in_covariance
+    J, r = lin.J[rows], lin.r[rows]
+    w = robust.weights(lin.r)[0][rows]
+    a = -problem.nuisances(T)[:, 2]  # the nuisance is the data's error; e corrects it
+    active = np.abs(J).sum(axis=1) > 0
+    scale2 = float((w * r**2)[active].sum() / max(int(active.sum()) - 6, 1))
+    noise = max(scale2, 1.0) * cfg.quality.covariance_inflation**2
+    H = J.T @ (w[:, None] * J)
+    try:
+        Hi_b = np.linalg.solve(H, J.T @ (w * a))
+        Hi_g = np.linalg.solve(H, J.T @ (w * r))
+    except np.linalg.LinAlgError:
+        return 0.0
+    s2 = cfg.objective.mask_dilation_prior_px**2
+    lhs = (a @ (w * a) - (J.T @ (w * a)) @ Hi_b) / noise + 1.0 / s2
+    rhs = -(a @ (w * r) - (J.T @ (w * a)) @ Hi_g) / noise - e / s2
+    return float(rhs / lhs) if lhs > 0 else 0.0

@@ -23,6 +23,8 @@ class MethodTrace:
         message: why it stopped when it did not converge (empty otherwise); it starts with
             "no convergence in" when the method ran out of iterations, anything else means it
             gave up (no matches, PnP failed, nothing projects).
+        mask_dilation_px: the outline offset shared by every mask that the method estimated
+            with the extrinsic (masks drawn too wide: positive), pixels; None when it did not.
     """
 
     T_cam_lidar: FloatArray
@@ -30,6 +32,7 @@ class MethodTrace:
     iterations: int = 0
     history: list[dict[str, float]] = field(default_factory=list)
     message: str = ""
+    mask_dilation_px: float | None = None
 
     @property
     def gave_up(self) -> bool:

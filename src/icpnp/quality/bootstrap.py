@@ -27,9 +27,11 @@ def bootstrap_spread(
     samples: int,
     seed: int = 0,
     max_iterations: int = 8,
+    mask_dilation_px: float = 0.0,
 ) -> dict[str, Any]:
     """Check the reported sigmas: resample the observations (frames/objects) with replacement,
-    re-solve the final problem from T on each resample, and measure the spread of the results.
+    re-solve the final problem from T on each resample (with the shared mask dilation the
+    method estimated, ``mask_dilation_px``), and measure the spread of the results.
 
     Returns a dict: ``samples``, ``observations``, ``sigma_rpy_deg`` and ``sigma_xyz_m`` (the
     bootstrap standard deviations in the axes of :class:`Uncertainty`) and ``ratio`` (bootstrap
@@ -44,7 +46,8 @@ def bootstrap_spread(
         while n > 1 and len(set(idx.tolist())) < 2:
             idx = rng.integers(0, n, n)
         model = SilhouetteModel([observations[i] for i in idx], camera, objective)
-        r = levenberg_marquardt(model.problem(T), T, robust, max_iterations, solver)
+        problem = model.problem(T, mask_dilation_px=mask_dilation_px)
+        r = levenberg_marquardt(problem, T, robust, max_iterations, solver)
         errors.append(error_lidar_axes(r.T_cam_lidar, T))
     # half the central 68% range: the std of a normal, robust to the heavy tail of resamples
     # that happen to keep only a few distinct observations (measured: plain std overstates the

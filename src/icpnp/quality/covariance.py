@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from icpnp.config import QualityConfig
+from icpnp.config import ObjectiveConfig, QualityConfig
 from icpnp.geometry import invert_T
 from icpnp.methods.lm import RobustKernel
 from icpnp.residuals import Problem
@@ -75,13 +75,13 @@ class ModelErrorPrior:
         return np.square(np.r_[g, self.range_bias_m, np.tile(o, n_observations)])
 
 
-def model_error_prior(cfg: QualityConfig) -> ModelErrorPrior:
+def model_error_prior(cfg: QualityConfig, objective: ObjectiveConfig) -> ModelErrorPrior:
     """The model errors the configuration's sigmas allow for."""
     return ModelErrorPrior(
         cfg.model_mask_shift_px,
         cfg.model_mask_dilation_px,
         cfg.model_all_masks_shift_px,
-        cfg.model_all_masks_dilation_px,
+        objective.mask_dilation_prior_px,
         cfg.model_range_bias_m,
     )
 
@@ -93,6 +93,7 @@ def uncertainty(
     inflation: float = 1.0,
     prior: ModelErrorPrior | None = None,
     labels: list[str] | None = None,
+    mask_dilation_px: float | None = None,
 ) -> Uncertainty:
     """Covariance of T_cam_lidar from a problem at T (any method's result), with the robust
     weights of ``robust``; rows of terms that do not count in the covariance are left out.
@@ -102,37 +103,40 @@ def uncertainty(
     - noise: the Gauss-Newton inverse, scaled by the weighted residual variance when it exceeds 1
       (the noise model is too optimistic) and by ``inflation``^2;
     - model errors (``prior``): errors the solve does not estimate (masks shifted or drawn too
-      wide, a range offset) move the estimate by H^-1 J^T W J_n b; with b ~ N(0, P) that adds
-      H^-1 B P B^T H^-1 (a "consider" covariance). Systematic errors do not average out over
-      frames: this part keeps the sigmas honest where more data shrinks the noise part.
+      wide, a range offset) move the estimate by C A^T W J_n b; with b ~ N(0, P) that adds
+      C B P B^T C (a "consider" covariance). Systematic errors do not average out over frames:
+      this part keeps the sigmas honest where more data shrinks the noise part.
 
-    ``labels`` name the observations (in the problem's order) in :attr:`Uncertainty.model_errors`.
+    ``mask_dilation_px``: the shared mask dilation the method estimated with the extrinsic (None:
+    not estimated). Then it is a parameter of the covariance, with its prior, instead of a
+    considered error. ``labels`` name the observations in :attr:`Uncertainty.model_errors`.
     """
     lin = problem.linearize(T)
     w, _ = robust.weights(lin.r)
     rows = lin.in_covariance
     J, r, w = lin.J[rows], lin.r[rows], w[rows]
     active = np.abs(J).sum(axis=1) > 0
-    H = J.T @ (w[:, None] * J)
     dof = max(int(active.sum()) - 6, 1)
     scale2 = float((w * r**2)[active].sum() / dof)
-    # a direction the data say nothing about gets a huge variance (pinv would give it zero,
-    # i.e. "perfectly determined"); huge and finite, so the report stays valid JSON
-    evals, evecs = np.linalg.eigh(0.5 * (H + H.T))
-    tiny = evals <= 1e-12 * max(float(evals.max()), 1e-300)
-    inv = np.where(tiny, UNDETERMINED_VARIANCE, 1.0 / np.where(tiny, 1.0, evals))
-    H_inv = (evecs * inv) @ evecs.T
     noise = max(scale2, 1.0) * inflation**2
-    cov_left = H_inv * noise
-    model: dict[str, Any] | None = None
+    noise_only = _inverse(J.T @ (w[:, None] * J) / noise)
+    cov_left, model = noise_only, None
     if prior is not None and len(J):
         Jn = problem.nuisances(T)
         P = prior.variances((Jn.shape[1] - 4) // 3)
-        B = J.T @ (w[:, None] * Jn)  # (6, m)
-        consider = H_inv @ (B * P) @ B.T @ H_inv
-        model = model_error_estimates(Jn, J, r, w, H_inv, B, P, noise, labels)
-        model["share_of_variance"] = _share(consider, cov_left + consider, T)
-        cov_left = cov_left + consider
+        est = [DILATION] if mask_dilation_px is not None and P[DILATION] > 0 else []
+        con = [k for k in range(len(P)) if k not in est and P[k] > 0]
+        A = np.concatenate([J, Jn[:, est]], axis=1)  # the estimated parameters' Jacobian
+        info = A.T @ (w[:, None] * A) / noise
+        info[6:, 6:] += np.diag(1.0 / P[est])
+        C = _inverse(info)
+        Bc = A.T @ (w[:, None] * Jn[:, con]) / noise
+        consider = C @ (Bc * P[con]) @ Bc.T @ C
+        cov_left = C[:6, :6] + consider[:6, :6]
+        model = _estimates(Jn, A, r, w, noise, P, est, C, labels)
+        if est:
+            model["global"]["mask_dilation_px"] = [mask_dilation_px, float(np.sqrt(C[6, 6]))]
+        model["share_of_variance"] = _share(cov_left - noise_only, cov_left, T)
     J_cam, J_lidar = _axes(T)
     cov = J_lidar @ cov_left @ J_lidar.T
     cov_cam = J_cam @ cov_left @ J_cam.T
@@ -155,6 +159,21 @@ def uncertainty(
     )
 
 
+DILATION = 2
+"""Column of the shared mask dilation among the nuisances (see
+:data:`~icpnp.residuals.base.GLOBAL_NUISANCES`)."""
+
+
+def _inverse(info: FloatArray) -> FloatArray:
+    """Inverse of an information matrix; a direction the data say nothing about gets a huge
+    variance (pinv would give it zero, i.e. "perfectly determined"); huge and finite, so the
+    report stays valid JSON."""
+    evals, evecs = np.linalg.eigh(0.5 * (info + info.T))
+    tiny = evals <= 1e-12 * max(float(evals.max()), 1e-300)
+    inv = np.where(tiny, UNDETERMINED_VARIANCE, 1.0 / np.where(tiny, 1.0, evals))
+    return np.asarray((evecs * inv) @ evecs.T)
+
+
 def _axes(T: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Jacobians from the left perturbation (w_cam, v_cam) to (rotation, translation error) in
     camera axes and in lidar axes."""
@@ -173,47 +192,65 @@ def _share(part: FloatArray, total: FloatArray, T: FloatArray) -> list[float]:
     return [float(a / b) if b > 0 else 0.0 for a, b in zip(p, q, strict=True)]
 
 
-def model_error_estimates(
-    Jn: FloatArray,
-    J: FloatArray,
+EVIDENCE_PRIOR_FACTOR = 4.0
+"""The estimates the checks weigh use priors this many times wider than the sigmas allow for:
+weak enough that the data decide where they can, strong enough to tame what the data cannot
+tell from the pose (a shift common to every mask is nearly a turn of the camera)."""
+
+
+def _data_only(
+    Jk: FloatArray,
+    A: FloatArray,
     r: FloatArray,
     w: FloatArray,
-    H_inv: FloatArray,
-    B: FloatArray,
-    P: FloatArray,
     noise: float,
+    C: FloatArray,
+    prior_var: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Model errors b (k,) and their sigmas from the residuals, the parameters of A (the pose,
+    an estimated dilation; covariance C) free, under a weak prior: the residuals are
+    r = r_true + Jk b, so (Jk'W Jk - Bk' C Bk + diag(1/prior_var)) b = Jk'W r - Bk' C A'W r,
+    with Bk = A'W Jk (data terms in units of the noise)."""
+    Bk = A.T @ (w[:, None] * Jk) / noise
+    S = Jk.T @ (w[:, None] * Jk) / noise - Bk.T @ C @ Bk + np.diag(1.0 / prior_var)
+    g = Jk.T @ (w * r) / noise - Bk.T @ C @ (A.T @ (w * r) / noise)
+    cov = np.linalg.inv(0.5 * (S + S.T))
+    return cov @ g, np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+def _estimates(
+    Jn: FloatArray,
+    A: FloatArray,
+    r: FloatArray,
+    w: FloatArray,
+    noise: float,
+    P: FloatArray,
+    est: list[int],
+    C: FloatArray,
     labels: list[str] | None,
 ) -> dict[str, Any]:
-    """The model errors estimated at the result: the residuals' evidence for each (with T free),
-    combined with its prior (errors with a zero prior are not estimated).
-
-    Solves ((Hnn - B^T H^-1 B) / noise + P^-1) b = -(gn - B^T H^-1 gT) / noise: the nuisances'
-    normal equations with the extrinsic marginalised out. Returns a dict: ``prior_sigma``,
-    ``global`` (mask du, dv, dilation in px, range bias in m: value and sigma) and
-    ``observations`` (label -> du, dv, dilation with sigmas).
-    """
-    use = P > 0
-    g_T, g_n = J.T @ (w * r), Jn.T @ (w * r)
-    Hnn = Jn.T @ (w[:, None] * Jn)
-    S = (Hnn - B.T @ H_inv @ B) / noise
-    S = S[np.ix_(use, use)] + np.diag(1.0 / P[use])
-    cov_b = np.linalg.pinv(0.5 * (S + S.T))
-    b = np.zeros(len(P))
-    sd = np.zeros(len(P))
-    b[use] = -cov_b @ ((g_n - B.T @ H_inv @ g_T) / noise)[use]
-    sd[use] = np.sqrt(np.maximum(np.diag(cov_b), 0.0))
+    """The model errors the residuals show at the result, the evidence the checks weigh: the
+    range offset alone, and every observation's (du, dv, dilation) together, each from the data
+    with the estimated parameters free and a weak prior (:func:`_data_only`). Values are errors
+    of the data (a mask drawn too wide has a positive dilation), with one-sigma uncertainties.
+    The shared mask dilation is filled in by the caller when the method estimated it."""
+    nan = [float("nan"), float("nan")]
     names = ("mask_du_px", "mask_dv_px", "mask_dilation_px", "range_bias_m")
     out: dict[str, Any] = {
         "prior_sigma": dict(zip(names, np.sqrt(P[:4]).tolist(), strict=True)),
-        "global": {n: [float(b[k]), float(sd[k])] for k, n in enumerate(names)},
+        "global": {n: list(nan) for n in names},
         "observations": {},
     }
+    wide = EVIDENCE_PRIOR_FACTOR**2 * np.maximum(P, 1e-12)
+    if P[3] > 0:
+        b, sd = _data_only(Jn[:, [3]], A, r, w, noise, C, wide[[3]])
+        out["global"]["range_bias_m"] = [float(b[0]), float(sd[0])]
     n_obs = (len(P) - 4) // 3
+    b, sd = _data_only(Jn[:, 4:], A, r, w, noise, C, wide[4:])
     for i in range(n_obs):
-        k = 4 + 3 * i
         label = labels[i] if labels is not None and i < len(labels) else str(i)
         out["observations"][label] = {
-            n: [float(b[k + j]), float(sd[k + j])]
+            n: [float(b[3 * i + j]), float(sd[3 * i + j])]
             for j, n in enumerate(("du_px", "dv_px", "dilation_px"))
         }
     return out

@@ -108,9 +108,13 @@ class EdgeTerm:
         cfg: ObjectiveConfig,
         geometry: EdgeGeometry,
         sampling_px: FloatArray,
+        mask_dilation_px: float = 0.0,
     ) -> None:
-        """Args: sampling_px (M,): each edge's sampling error, from :func:`edge_sampling_px`."""
+        """Args: sampling_px (M,): each edge's sampling error, from :func:`edge_sampling_px`;
+        mask_dilation_px: how far every mask outline lies outside the object's (estimated):
+        the distances are corrected by it."""
         self.obs, self.camera, self.geometry = observations, camera, geometry
+        self.dilation = mask_dilation_px
         w = geometry.weight * cfg.edge_weight
         var = cfg.mask_sigma_px**2 + sampling_px**2
         self.sigma = np.sqrt(var) / np.sqrt(np.maximum(w, 1e-12))
@@ -120,7 +124,7 @@ class EdgeTerm:
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
         g = self.geometry
         s = sample_fields(self.obs, self.camera, g.points_lidar, g.obs_index, T_cam_lidar, jacobian)
-        r, Jw = self._whiten(s.d, s.Jd, s.valid & ~s.cut)
+        r, Jw = self._whiten(s.d + self.dilation, s.Jd, s.valid & ~s.cut)
         r = np.where(s.valid, r, INVALID_RESIDUAL)
         return Rows(r, Jw, int((~s.valid).sum()))
 
@@ -133,7 +137,9 @@ class EdgeTerm:
         )
         assert s.Jn is not None
         _, Jw = self._whiten(
-            s.d, scatter_nuisances(s.Jn, g.obs_index, len(self.obs)), s.valid & ~s.cut
+            s.d + self.dilation,
+            scatter_nuisances(s.Jn, g.obs_index, len(self.obs)),
+            s.valid & ~s.cut,
         )
         assert Jw is not None
         return Jw

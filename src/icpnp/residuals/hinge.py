@@ -39,17 +39,21 @@ class InteriorTerm:
         obs_index: NDArray[np.int64],
         sigma_px: float,
         weight: float,
+        mask_dilation_px: float = 0.0,
     ) -> None:
         """Args: points_lidar (N, 3) and obs_index (N,): the points and their observations;
-        sigma_px: the mask's outline noise; weight: the term's relative weight."""
+        sigma_px: the mask's outline noise; weight: the term's relative weight;
+        mask_dilation_px: the masks' estimated dilation (distances are corrected by it)."""
         self.obs, self.camera = observations, camera
         self.points, self.obs_index = points_lidar, obs_index
         self.w = np.sqrt(weight) / sigma_px
+        self.dilation = mask_dilation_px
 
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
         s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        outside = s.valid & (s.d > 0) & ~s.cut
-        r = np.where(outside, s.d * self.w, np.where(s.valid, 0.0, INVALID_RESIDUAL))
+        d = s.d + self.dilation
+        outside = s.valid & (d > 0) & ~s.cut
+        r = np.where(outside, d * self.w, np.where(s.valid, 0.0, INVALID_RESIDUAL))
         J = None if s.Jd is None else np.where(outside[:, None], s.Jd * self.w, 0.0)
         return Rows(r, J, int((~s.valid).sum()))
 
@@ -59,7 +63,7 @@ class InteriorTerm:
             self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
         )
         assert s.Jn is not None
-        outside = s.valid & (s.d > 0) & ~s.cut
+        outside = s.valid & (s.d + self.dilation > 0) & ~s.cut
         Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
         return np.where(outside[:, None], Jn * self.w, 0.0)
 
@@ -78,16 +82,19 @@ class MissTerm:
         obs_index: NDArray[np.int64],
         sigma_px: float,
         weight: float,
+        mask_dilation_px: float = 0.0,
     ) -> None:
         """Args as :class:`InteriorTerm`; the points are the missed rays at the edge's range."""
         self.obs, self.camera = observations, camera
         self.points, self.obs_index = points_lidar, obs_index
         self.w = np.sqrt(weight) / sigma_px
+        self.dilation = mask_dilation_px
 
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
         s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        inside = s.valid & (s.d < 0) & ~s.cut
-        r = np.where(inside, -s.d * self.w, 0.0)
+        d = s.d + self.dilation
+        inside = s.valid & (d < 0) & ~s.cut
+        r = np.where(inside, -d * self.w, 0.0)
         J = None if s.Jd is None else np.where(inside[:, None], -s.Jd * self.w, 0.0)
         return Rows(r, J, 0)
 
@@ -97,6 +104,6 @@ class MissTerm:
             self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
         )
         assert s.Jn is not None
-        inside = s.valid & (s.d < 0) & ~s.cut
+        inside = s.valid & (s.d + self.dilation < 0) & ~s.cut
         Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
         return np.where(inside[:, None], -Jn * self.w, 0.0)

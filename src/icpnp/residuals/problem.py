@@ -103,17 +103,19 @@ class SilhouetteModel:
             self._outlines = [o.field.outline_uv(step_px=OUTLINE_STEP_PX) for o in self.obs]
         return self._outlines
 
-    def problem(self, at: FloatArray, coverage: bool = False) -> Problem:
+    def problem(
+        self, at: FloatArray, coverage: bool = False, mask_dilation_px: float = 0.0
+    ) -> Problem:
         """The problem with every edge's sampling error evaluated at T_cam_lidar ``at``;
-        ``coverage`` adds the coarse stage's coverage term."""
-        cfg = self.cfg
+        ``coverage`` adds the coarse stage's coverage term; ``mask_dilation_px`` corrects every
+        distance for masks drawn that much too wide (estimated by the default method)."""
+        cfg, e = self.cfg, mask_dilation_px
         sampling = edge_sampling_px(self.edges, self.camera, at)
+        sigma = cfg.mask_sigma_px
         terms: list[Term] = [
-            EdgeTerm(self.obs, self.camera, cfg, self.edges, sampling),
-            MissTerm(self.obs, self.camera, *self.misses, cfg.mask_sigma_px, cfg.miss_weight),
-            InteriorTerm(
-                self.obs, self.camera, *self.interior, cfg.mask_sigma_px, cfg.interior_weight
-            ),
+            EdgeTerm(self.obs, self.camera, cfg, self.edges, sampling, e),
+            MissTerm(self.obs, self.camera, *self.misses, sigma, cfg.miss_weight, e),
+            InteriorTerm(self.obs, self.camera, *self.interior, sigma, cfg.interior_weight, e),
         ]
         if coverage:
             terms.append(

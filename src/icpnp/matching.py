@@ -201,3 +201,88 @@ def affine_premap(uv_proj: FloatArray, uv_mask: FloatArray) -> FloatArray:
     scales = np.sqrt(var1 / var0)
     local = (uv_proj - c0) @ E0  # coordinates along the projected set's axes
     return c1 + (local * scales) @ E1.T
+
+
+@dataclass(frozen=True)
+class FieldStack:
+    """The signed distance and cut tables of several masks, packed end to end in flat arrays, so
+    that points of many observations are looked up in one vectorised gather instead of one call
+    per mask (the look-up is the default objective's inner loop).
+
+    Gives the same values as each :class:`MaskField`'s :meth:`~MaskField.signed_distance` and
+    :meth:`~MaskField.is_cut` (tested).
+
+    Attributes:
+        sdf: (sum H_i W_i,) float32, every table's rows one after the other.
+        cut: (sum H_i W_i,) bool, the same for the cut tables.
+        offset: (n,) where table i starts. width, height: (n,) its size, pixels.
+        touches: (n, 4) bool: mask i reaches the left, right, top, bottom image column/row.
+    """
+
+    sdf: NDArray[np.float32]
+    cut: NDArray[np.bool_]
+    offset: NDArray[np.int64]
+    width: NDArray[np.int64]
+    height: NDArray[np.int64]
+    touches: NDArray[np.bool_]
+
+    @classmethod
+    def from_fields(cls, fields: list[MaskField]) -> FieldStack:
+        """Pack the tables of ``fields`` (one copy of each, ~5 bytes per pixel)."""
+        if not fields:
+            z = np.zeros(0, np.int64)
+            return cls(np.zeros(0, np.float32), np.zeros(0, bool), z, z, z, np.zeros((0, 4), bool))
+        h = np.array([f.mask.shape[0] for f in fields], np.int64)
+        w = np.array([f.mask.shape[1] for f in fields], np.int64)
+        offset = np.r_[0, np.cumsum(h * w)[:-1]].astype(np.int64)
+        touches = np.array(
+            [
+                [f.mask[:, 0].any(), f.mask[:, -1].any(), f.mask[0, :].any(), f.mask[-1, :].any()]
+                for f in fields
+            ],
+            dtype=bool,
+        )
+        sdf = np.concatenate([f.sdf_px.ravel() for f in fields])
+        cut = np.concatenate([f.cut.ravel() for f in fields])
+        return cls(sdf, cut, offset, w, h, touches)
+
+    def lookup(
+        self, uv_px: FloatArray, index: NDArray[np.int64]
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Signed distance (N,), its gradient (N, 2) and the cut flag (N,) of pixels (N, 2), each
+        in the table of its own mask ``index`` (N,); as :meth:`MaskField.signed_distance` and
+        :meth:`MaskField.is_cut` of that mask (finite pixels only)."""
+        w, h, off = self.width[index], self.height[index], self.offset[index]
+        u = np.minimum(np.maximum(uv_px[:, 0], 0.0), w - 1.0)
+        v = np.minimum(np.maximum(uv_px[:, 1], 0.0), h - 1.0)
+        u0 = np.minimum(u.astype(np.int64), w - 2)  # u >= 0: truncation is floor
+        v0 = np.minimum(v.astype(np.int64), h - 2)
+        a, b = u - u0, v - v0
+        base = off + v0 * w + u0
+        t = self.sdf
+        i00, i01 = t[base].astype(float), t[base + 1].astype(float)
+        i10, i11 = t[base + w].astype(float), t[base + w + 1].astype(float)
+        top, bottom = i00 + a * (i01 - i00), i10 + a * (i11 - i10)
+        d = top + b * (bottom - top)
+        g = np.empty((len(d), 2))
+        g[:, 0] = (1 - b) * (i01 - i00) + b * (i11 - i10)
+        g[:, 1] = bottom - top
+        du, dv = uv_px[:, 0] - u, uv_px[:, 1] - v
+        off_n = np.hypot(du, dv)
+        outside = off_n > 0
+        if outside.any():
+            # off the image: continued by the distance to the border, pulled straight back in
+            d = d + off_n
+            g[outside, 0] = du[outside] / off_n[outside]
+            g[outside, 1] = dv[outside] / off_n[outside]
+        cut = self.cut[off + np.rint(v).astype(np.int64) * w + np.rint(u).astype(np.int64)]
+        if outside.any():
+            tch = self.touches[index]
+            beyond = (
+                ((uv_px[:, 0] < -0.5) & tch[:, 0])
+                | ((uv_px[:, 0] > w - 0.5) & tch[:, 1])
+                | ((uv_px[:, 1] < -0.5) & tch[:, 2])
+                | ((uv_px[:, 1] > h - 0.5) & tch[:, 3])
+            )
+            cut = cut | beyond
+        return d, g, cut

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from icpnp.config import ObjectiveConfig, SolverConfig
 from icpnp.config.calibration import Loss
 from icpnp.geometry import left_perturb
-from icpnp.residuals import Problem
+from icpnp.residuals import Linearization, Problem
 
 FloatArray = NDArray[np.float64]
 
@@ -87,6 +87,8 @@ class LMResult:
     converged: bool
     history: list[float]
     hessian: FloatArray
+    evaluations: int = 0
+    """Residual evaluations (projections of every point) the solve made."""
 
 
 def levenberg_marquardt(
@@ -106,13 +108,13 @@ def levenberg_marquardt(
     T = np.asarray(T0, dtype=float).copy()
     lin = problem.linearize(T)
     w, cost = robust.weights(lin.r)
+    evaluations = 1
     lam = 1e-3
     history = [cost]
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        H = lin.J.T @ (w[:, None] * lin.J)
-        g = lin.J.T @ (w * lin.r)
+        H, g = _normal_equations(lin, w)
         improved = False
         for _ in range(10):
             A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
@@ -122,8 +124,9 @@ def levenberg_marquardt(
                 lam *= 10
                 continue
             T_new = left_perturb(T, delta)
-            lin_new = problem.linearize(T_new)
+            lin_new = problem.linearize(T_new)  # its Jacobian only if the step is taken
             w_new, cost_new = robust.weights(lin_new.r)
+            evaluations += 1
             if cost_new <= cost:
                 improved = True
                 break
@@ -139,5 +142,12 @@ def levenberg_marquardt(
         if small or rel < 1e-10:
             converged = True
             break
-    H = lin.J.T @ (w[:, None] * lin.J)
-    return LMResult(T, cost, it, converged, history, H)
+    H, _ = _normal_equations(lin, w)
+    return LMResult(T, cost, it, converged, history, H, evaluations)
+
+
+def _normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """J'WJ (6, 6) and J'Wr (6,) from the Jacobian's nonzero rows only."""
+    rows, Ja = lin.sparse_jacobian()
+    wa = w[rows]
+    return Ja.T @ (wa[:, None] * Ja), Ja.T @ (wa * lin.r[rows])

@@ -16,7 +16,14 @@ from scipy.spatial import cKDTree
 from icpnp.camera import Camera
 from icpnp.geometry import transform_points
 from icpnp.observations import Observation
-from icpnp.residuals.base import COVERAGE, INVALID_RESIDUAL, Rows, chain_pose
+from icpnp.residuals.base import (
+    COVERAGE,
+    INVALID_RESIDUAL,
+    FieldSample,
+    Rows,
+    chain_pose,
+    stack_points,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -26,11 +33,17 @@ SIGMA_FACTOR = 3.0
 """The term's sigma, in units of the mask's outline noise (the pairing's bias is a few px)."""
 
 
+SEPARATION = 1e9
+"""Observations are kept apart in the one KD-tree of all their projections by this offset along
+a third axis (pixels; projections are clipped well inside it)."""
+
+
 class CoverageTerm:
     """Outline samples to the nearest projected point of the same observation (2 rows each)."""
 
     kind = COVERAGE
     in_covariance = False
+    needs_field = False
 
     def __init__(
         self,
@@ -45,36 +58,88 @@ class CoverageTerm:
         self.obs, self.camera, self.outlines = observations, camera, outlines_uv
         self.sigma = SIGMA_FACTOR * sigma_px
         self.weight = weight
+        # the projected points: each observation's object points and silhouette points
+        self.points_lidar, self.obs_index = stack_points(
+            [np.concatenate([o.points_lidar, o.silhouette.points_lidar]) for o in observations]
+        )
+        used = [k for k, m in enumerate(outlines_uv) if len(m)]
+        self._used = np.array(used, np.int64)
+        self._outline = np.concatenate([outlines_uv[k] for k in used]) if used else np.zeros((0, 2))
+        self._outline_obs = (
+            np.concatenate([np.full(len(outlines_uv[k]), k, np.int64) for k in used])
+            if used
+            else np.zeros(0, np.int64)
+        )
+        # each outline sample's row weight: sqrt(weight * silhouette size / outline size) / sigma
+        self._w = (
+            np.concatenate(
+                [
+                    np.full(
+                        len(outlines_uv[k]),
+                        np.sqrt(self.weight * len(observations[k].silhouette) / len(outlines_uv[k]))
+                        / self.sigma,
+                    )
+                    for k in used
+                ]
+            )
+            if used
+            else np.zeros(0)
+        )
+        self._query = np.c_[self._outline, SEPARATION * self._outline_obs]
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """Not needed: the term does not count in the covariance."""
         raise NotImplementedError("the coverage term does not count in the covariance")
 
+    def nuisance_rows(self, s: FieldSample) -> FloatArray:
+        """Not needed: the term does not count in the covariance."""
+        raise NotImplementedError("the coverage term does not count in the covariance")
+
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
-        rs: list[FloatArray] = []
-        Js: list[FloatArray] = []
-        for o, m in zip(self.obs, self.outlines, strict=True):
-            if len(m) == 0:
-                continue
-            pts = np.concatenate([o.points_lidar, o.silhouette.points_lidar])
-            pc = transform_points(T_cam_lidar, pts)
-            if jacobian:
-                uv, valid, Ju = self.camera.project_with_jacobian(pc)
-            else:
-                (uv, valid), Ju = self.camera.project(pc), None
-            w = np.sqrt(self.weight * len(o.silhouette) / len(m)) / self.sigma
-            if valid.sum() == 0:
-                rs.append(np.full(2 * len(m), INVALID_RESIDUAL))
-                Js.append(np.zeros((2 * len(m), 6)))
-                continue
-            vi = np.nonzero(valid)[0]
-            _, nn = cKDTree(uv[vi]).query(m)
-            j = vi[nn]
-            rs.append(((uv[j] - m) * w).ravel())  # the projected point should move onto m
-            if jacobian:
-                assert Ju is not None
-                Juv = np.stack([chain_pose(pc[j], Ju[j, 0]), chain_pose(pc[j], Ju[j, 1])], 1)
-                Js.append((Juv * w).reshape(-1, 6))
-        if not rs:
+        pc = transform_points(T_cam_lidar, self.points_lidar)
+        uv, valid = self.camera.project(pc)
+        n = len(pc)
+        s = FieldSample(
+            np.zeros(n),
+            uv,
+            valid,
+            np.zeros(n, bool),
+            np.zeros((n, 2)),
+            pc,
+            self.points_lidar,
+            self.camera,
+            np.asarray(T_cam_lidar)[:3, :3],
+        )
+        return self.rows(s, jacobian)
+
+    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
+        """Each outline sample paired with its observation's nearest projection (one KD-tree
+        over every observation's projections, kept apart by :data:`SEPARATION`)."""
+        m, mo = self._outline, self._outline_obs
+        if len(m) == 0:
             return Rows(np.zeros(0), np.zeros((0, 6)) if jacobian else None)
-        return Rows(np.concatenate(rs), np.concatenate(Js) if jacobian else None)
+        vi = np.flatnonzero(s.valid)
+        has = np.zeros(len(self.obs), bool)
+        has[self.obs_index[vi]] = True
+        ok = has[mo]  # outline samples whose observation has a projected point
+        r = np.full((len(m), 2), INVALID_RESIDUAL)
+        j = np.zeros(0, np.int64)
+        if ok.any():
+            memo = s.memo.get("coverage")
+            if isinstance(memo, np.ndarray):
+                j = memo
+            else:
+                uv = np.clip(s.uv[vi], -1e-2 * SEPARATION, 1e-2 * SEPARATION)
+                tree = cKDTree(np.c_[uv, SEPARATION * self.obs_index[vi]])
+                _, nn = tree.query(self._query[ok])
+                j = s.memo["coverage"] = vi[nn]
+            r[ok] = (s.uv[j] - m[ok]) * self._w[ok, None]  # the projected point moves onto m
+        r_flat = r.ravel()
+        if not jacobian:
+            return Rows(r_flat, None)
+        _, _, Ju = self.camera.project_with_jacobian(s.points_cam[j])
+        pc, w = s.points_cam[j], self._w[ok, None]
+        J = np.stack([chain_pose(pc, Ju[:, 0]) * w, chain_pose(pc, Ju[:, 1]) * w], 1)
+        k = np.flatnonzero(ok)
+        rows = np.stack([2 * k, 2 * k + 1], 1).ravel()
+        return Rows(r_flat, J.reshape(-1, 6), 0, rows)

@@ -22,8 +22,16 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.config import ObjectiveConfig
 from icpnp.geometry import transform_points
+from icpnp.matching import FieldStack
 from icpnp.observations import Observation
-from icpnp.residuals.base import EDGE, INVALID_RESIDUAL, Rows, sample_fields, scatter_nuisances
+from icpnp.residuals.base import (
+    EDGE,
+    INVALID_RESIDUAL,
+    FieldSample,
+    Rows,
+    sample_points,
+    scatter_nuisances,
+)
 from icpnp.silhouette import TOP
 
 FloatArray = NDArray[np.float64]
@@ -100,6 +108,7 @@ class EdgeTerm:
 
     kind = EDGE
     in_covariance = True
+    needs_field = True
 
     def __init__(
         self,
@@ -109,11 +118,15 @@ class EdgeTerm:
         geometry: EdgeGeometry,
         sampling_px: FloatArray,
         mask_dilation_px: float = 0.0,
+        fields: FieldStack | None = None,
     ) -> None:
         """Args: sampling_px (M,): each edge's sampling error, from :func:`edge_sampling_px`;
         mask_dilation_px: how far every mask outline lies outside the object's (estimated):
-        the distances are corrected by it."""
+        the distances are corrected by it; fields: the observations' packed mask tables (built
+        here when not given)."""
         self.obs, self.camera, self.geometry = observations, camera, geometry
+        self.fields = fields or FieldStack.from_fields([o.field for o in observations])
+        self.points_lidar, self.obs_index = geometry.points_lidar, geometry.obs_index
         self.dilation = mask_dilation_px
         w = geometry.weight * cfg.edge_weight
         var = cfg.mask_sigma_px**2 + sampling_px**2
@@ -121,24 +134,37 @@ class EdgeTerm:
         # the share of an edge's variance that is sampling error, which neighbours share
         self.rho = geometry.rho * (sampling_px**2 / var)
 
+    def _sample(self, T_cam_lidar: FloatArray) -> FieldSample:
+        return sample_points(
+            self.fields, self.camera, self.points_lidar, self.obs_index, T_cam_lidar
+        )
+
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
-        g = self.geometry
-        s = sample_fields(self.obs, self.camera, g.points_lidar, g.obs_index, T_cam_lidar, jacobian)
-        r, Jw = self._whiten(s.d + self.dilation, s.Jd, s.valid & ~s.cut)
+        return self.rows(self._sample(T_cam_lidar), jacobian)
+
+    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
+        usable = s.valid & ~s.cut
+        Jd = None
+        if jacobian:
+            Jd = np.zeros((len(s.d), 6))
+            Jd[usable] = s.pose_rows(np.flatnonzero(usable))
+        r, Jw = self._whiten(s.d + self.dilation, Jd, usable)
         r = np.where(s.valid, r, INVALID_RESIDUAL)
-        return Rows(r, Jw, int((~s.valid).sum()))
+        n_invalid = int((~s.valid).sum())
+        if Jw is None:
+            return Rows(r, None, n_invalid)
+        rows = np.flatnonzero(usable)  # an unusable edge's whitened row is zero
+        return Rows(r, Jw[rows], n_invalid, rows)
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors) (M, :func:`~icpnp.residuals.base.n_nuisances`), whitened like
         the residuals."""
-        g = self.geometry
-        s = sample_fields(
-            self.obs, self.camera, g.points_lidar, g.obs_index, T_cam_lidar, False, True
-        )
-        assert s.Jn is not None
+        return self.nuisance_rows(self._sample(T_cam_lidar))
+
+    def nuisance_rows(self, s: FieldSample) -> FloatArray:
         _, Jw = self._whiten(
             s.d + self.dilation,
-            scatter_nuisances(s.Jn, g.obs_index, len(self.obs)),
+            scatter_nuisances(s.nuisance_rows(), self.obs_index, len(self.obs)),
             s.valid & ~s.cut,
         )
         assert Jw is not None

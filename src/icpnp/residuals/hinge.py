@@ -12,24 +12,29 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
+from icpnp.matching import FieldStack
 from icpnp.observations import Observation
 from icpnp.residuals.base import (
     INTERIOR,
     INVALID_RESIDUAL,
     MISS,
+    FieldSample,
     Rows,
-    sample_fields,
+    sample_points,
     scatter_nuisances,
 )
 
 FloatArray = NDArray[np.float64]
 
 
-class InteriorTerm:
-    """max(0, signed distance) of object points (a subsample: the hinge is zero for nearly all)."""
+class _Hinge:
+    """A one-sided distance of points to their masks, zero on the allowed side (``side`` -1:
+    the points belong inside, +1: outside)."""
 
-    kind = INTERIOR
+    kind: int
     in_covariance = True
+    needs_field = True
+    side: float
 
     def __init__(
         self,
@@ -40,70 +45,68 @@ class InteriorTerm:
         sigma_px: float,
         weight: float,
         mask_dilation_px: float = 0.0,
+        fields: FieldStack | None = None,
     ) -> None:
         """Args: points_lidar (N, 3) and obs_index (N,): the points and their observations;
         sigma_px: the mask's outline noise; weight: the term's relative weight;
-        mask_dilation_px: the masks' estimated dilation (distances are corrected by it)."""
+        mask_dilation_px: the masks' estimated dilation (distances are corrected by it);
+        fields: the observations' packed mask tables (built here when not given)."""
         self.obs, self.camera = observations, camera
-        self.points, self.obs_index = points_lidar, obs_index
+        self.fields = fields or FieldStack.from_fields([o.field for o in observations])
+        self.points_lidar, self.obs_index = points_lidar, obs_index
         self.w = np.sqrt(weight) / sigma_px
         self.dilation = mask_dilation_px
 
+    def _sample(self, T_cam_lidar: FloatArray) -> FieldSample:
+        return sample_points(
+            self.fields, self.camera, self.points_lidar, self.obs_index, T_cam_lidar
+        )
+
+    def _active(self, s: FieldSample) -> NDArray[np.bool_]:
+        """Points on the wrong side of their mask's outline (the hinge's nonzero rows)."""
+        return s.valid & (-self.side * (s.d + self.dilation) > 0) & ~s.cut
+
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
-        s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        d = s.d + self.dilation
-        outside = s.valid & (d > 0) & ~s.cut
-        r = np.where(outside, d * self.w, np.where(s.valid, 0.0, INVALID_RESIDUAL))
-        J = None if s.Jd is None else np.where(outside[:, None], s.Jd * self.w, 0.0)
-        return Rows(r, J, int((~s.valid).sum()))
+        return self.rows(self._sample(T_cam_lidar), jacobian)
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors), rows of the active hinges only."""
-        s = sample_fields(
-            self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
-        )
-        assert s.Jn is not None
-        outside = s.valid & (s.d + self.dilation > 0) & ~s.cut
-        Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
-        return np.where(outside[:, None], Jn * self.w, 0.0)
+        return self.nuisance_rows(self._sample(T_cam_lidar))
+
+    def nuisance_rows(self, s: FieldSample) -> FloatArray:
+        active = self._active(s)
+        Jn = scatter_nuisances(s.nuisance_rows(), self.obs_index, len(self.obs))
+        return np.where(active[:, None], -self.side * Jn * self.w, 0.0)
+
+    def _rows(self, s: FieldSample, jacobian: bool, invalid: float) -> Rows:
+        """Rows: the distance on the wrong side, ``invalid`` where a point does not project;
+        the Jacobian only of the active rows (the hinge is flat elsewhere)."""
+        active = self._active(s)
+        k = -self.side * self.w
+        r = np.where(active, k * (s.d + self.dilation), np.where(s.valid, 0.0, invalid))
+        n_invalid = int((~s.valid).sum()) if invalid else 0
+        if not jacobian:
+            return Rows(r, None, n_invalid)
+        rows = np.flatnonzero(active)
+        return Rows(r, k * s.pose_rows(rows), n_invalid, rows)
 
 
-class MissTerm:
-    """max(0, -signed distance) of the first missed ray past each edge."""
+class InteriorTerm(_Hinge):
+    """max(0, signed distance) of object points (a subsample: the hinge is zero for nearly all)."""
+
+    kind = INTERIOR
+    side = -1.0
+
+    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
+        return self._rows(s, jacobian, INVALID_RESIDUAL)
+
+
+class MissTerm(_Hinge):
+    """max(0, -signed distance) of the first missed ray past each edge (the points are the
+    missed rays at the edge's range)."""
 
     kind = MISS
-    in_covariance = True
+    side = 1.0
 
-    def __init__(
-        self,
-        observations: list[Observation],
-        camera: Camera,
-        points_lidar: FloatArray,
-        obs_index: NDArray[np.int64],
-        sigma_px: float,
-        weight: float,
-        mask_dilation_px: float = 0.0,
-    ) -> None:
-        """Args as :class:`InteriorTerm`; the points are the missed rays at the edge's range."""
-        self.obs, self.camera = observations, camera
-        self.points, self.obs_index = points_lidar, obs_index
-        self.w = np.sqrt(weight) / sigma_px
-        self.dilation = mask_dilation_px
-
-    def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
-        s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        d = s.d + self.dilation
-        inside = s.valid & (d < 0) & ~s.cut
-        r = np.where(inside, -d * self.w, 0.0)
-        J = None if s.Jd is None else np.where(inside[:, None], -s.Jd * self.w, 0.0)
-        return Rows(r, J, 0)
-
-    def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
-        """d(r)/d(model errors), rows of the active hinges only."""
-        s = sample_fields(
-            self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
-        )
-        assert s.Jn is not None
-        inside = s.valid & (s.d + self.dilation < 0) & ~s.cut
-        Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
-        return np.where(inside[:, None], -Jn * self.w, 0.0)
+    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
+        return self._rows(s, jacobian, 0.0)

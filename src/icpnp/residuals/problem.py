@@ -9,16 +9,18 @@ the sampling errors is a new problem, never hidden state.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+import itertools
+from collections.abc import Callable, Sequence
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.config import ObjectiveConfig
+from icpnp.matching import FieldStack
 from icpnp.observations import Observation
-from icpnp.residuals.base import Term, stack_points
+from icpnp.residuals.base import FieldSample, FieldTerm, Rows, Term, sample_points, stack_points
 from icpnp.residuals.coverage import OUTLINE_STEP_PX, CoverageTerm
 from icpnp.residuals.edge import EdgeGeometry, EdgeTerm, edge_sampling_px
 from icpnp.residuals.hinge import InteriorTerm, MissTerm
@@ -26,26 +28,106 @@ from icpnp.residuals.hinge import InteriorTerm, MissTerm
 FloatArray = NDArray[np.float64]
 
 
-@dataclass
 class Linearization:
-    """Residuals r (K,), Jacobian J (K, 6) wrt the left perturbation, the term code of each row,
-    which rows count in the covariance, and how many points did not project."""
+    """Residuals r (K,), their Jacobian wrt the left perturbation, the term code of each row,
+    which rows count in the covariance, and how many points did not project.
 
-    r: FloatArray
-    J: FloatArray
-    kind: NDArray[np.int8]
-    in_covariance: NDArray[np.bool_]
-    n_invalid: int
+    The Jacobian is computed when first asked for (a rejected solver step needs only the cost),
+    and only for the rows that can be nonzero: :meth:`sparse_jacobian`; :attr:`J` is the dense
+    (K, 6) form.
+    """
+
+    def __init__(
+        self,
+        r: FloatArray,
+        kind: NDArray[np.int8],
+        in_covariance: NDArray[np.bool_],
+        n_invalid: int,
+        jacobian: Callable[[], list[Rows]] | None,
+        offsets: list[int],
+    ) -> None:
+        self.r, self.kind, self.in_covariance, self.n_invalid = r, kind, in_covariance, n_invalid
+        self._jacobian, self._offsets = jacobian, offsets
+        self._sparse: tuple[NDArray[np.int64], FloatArray] | None = None
+
+    def sparse_jacobian(self) -> tuple[NDArray[np.int64], FloatArray]:
+        """(rows, J of those rows (len(rows), 6)); every other row of J is zero."""
+        if self._sparse is None:
+            if self._jacobian is None:
+                raise ValueError("this linearization was made without a Jacobian")
+            parts = [x.sparse_jacobian() for x in self._jacobian()]
+            rows = [rw + o for (rw, _), o in zip(parts, self._offsets, strict=True)]
+            self._sparse = (
+                np.concatenate(rows) if rows else np.zeros(0, np.int64),
+                np.concatenate([J for _, J in parts]) if parts else np.zeros((0, 6)),
+            )
+        return self._sparse
+
+    @property
+    def J(self) -> FloatArray:
+        """(K, 6) the Jacobian, dense."""
+        rows, Ja = self.sparse_jacobian()
+        out = np.zeros((len(self.r), 6))
+        out[rows] = Ja
+        return out
 
 
 class Problem:
-    """Terms whose residuals are stacked in order."""
+    """Terms whose residuals are stacked in order.
 
-    def __init__(self, terms: Sequence[Term]) -> None:
+    When every term is a :class:`~icpnp.residuals.base.FieldTerm` and the packed mask tables
+    are given, one evaluation projects the points of all terms together and looks them up in
+    one pass (the cost of an iteration is then about one projection and one look-up).
+    """
+
+    def __init__(self, terms: Sequence[Term], fields: FieldStack | None = None) -> None:
         self.terms = list(terms)
+        self.fields = fields
+        self.evaluations = 0
+        """Residual evaluations so far (each one projection of every point)."""
+        self._fused: list[FieldTerm] | None = None
+        if fields is not None and all(hasattr(t, "rows") for t in self.terms):
+            self._fused = cast(list[FieldTerm], self.terms)
+            pts = [t.points_lidar for t in self._fused]
+            self._points = np.concatenate(pts) if pts else np.zeros((0, 3))
+            self._obs = np.concatenate([t.obs_index for t in self._fused]).astype(np.int64)
+            self._lookup = np.concatenate(
+                [np.full(len(t.points_lidar), t.needs_field) for t in self._fused]
+            )
+            bounds = np.cumsum([0] + [len(p) for p in pts])
+            self._slices = [slice(int(a), int(b)) for a, b in itertools.pairwise(bounds)]
+
+    @property
+    def n_points(self) -> int:
+        """Points one evaluation projects."""
+        if self._fused is not None:
+            return len(self._points)
+        return sum(len(getattr(t, "points_lidar", ())) for t in self.terms)
+
+    def _sample(self, T_cam_lidar: FloatArray) -> list[FieldSample]:
+        assert self._fused is not None and self.fields is not None
+        s = sample_points(
+            self.fields, self._fused[0].camera, self._points, self._obs, T_cam_lidar, self._lookup
+        )
+        return [s.part(sl) for sl in self._slices]
 
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Linearization:
-        rows = [t.linearize(T_cam_lidar, jacobian) for t in self.terms]
+        """Residuals at T_cam_lidar (the Jacobian on demand; ``jacobian=False``: never)."""
+        self.evaluations += 1
+        if self._fused is not None and self._fused:
+            parts = self._sample(T_cam_lidar)
+            rows = [t.rows(p, False) for t, p in zip(self._fused, parts, strict=True)]
+
+            def jac() -> list[Rows]:
+                return [t.rows(p, True) for t, p in zip(self._fused or [], parts, strict=True)]
+
+        else:
+            rows = [t.linearize(T_cam_lidar, jacobian) for t in self.terms]
+            full = rows
+
+            def jac() -> list[Rows]:
+                return full
+
         r = np.concatenate([x.r for x in rows]) if rows else np.zeros(0)
         kind = np.concatenate(
             [np.full(len(x.r), t.kind, np.int8) for t, x in zip(self.terms, rows, strict=True)]
@@ -53,19 +135,30 @@ class Problem:
         cov = np.concatenate(
             [np.full(len(x.r), t.in_covariance) for t, x in zip(self.terms, rows, strict=True)]
         )
-        J = (
-            np.concatenate([x.J for x in rows if x.J is not None])
-            if jacobian and rows
-            else np.zeros((0, 6))
+        offsets = np.cumsum([0] + [len(x.r) for x in rows])[:-1].tolist()
+        return Linearization(
+            r,
+            kind,
+            cov.astype(bool),
+            sum(x.n_invalid for x in rows),
+            jac if jacobian else None,
+            offsets,
         )
-        return Linearization(r, J, kind, cov.astype(bool), sum(x.n_invalid for x in rows))
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors) of the rows that count in the covariance, stacked in the order of
         :meth:`linearize` (its rows with ``in_covariance``): the columns are
         :data:`~icpnp.residuals.base.GLOBAL_NUISANCES`, then each observation's
         :data:`~icpnp.residuals.base.OBSERVATION_NUISANCES`."""
-        blocks = [t.nuisances(T_cam_lidar) for t in self.terms if t.in_covariance]
+        if self._fused is not None and self._fused:
+            parts = self._sample(T_cam_lidar)
+            blocks = [
+                t.nuisance_rows(p)
+                for t, p in zip(self._fused, parts, strict=True)
+                if t.in_covariance
+            ]
+        else:
+            blocks = [t.nuisances(T_cam_lidar) for t in self.terms if t.in_covariance]
         return np.concatenate(blocks) if blocks else np.zeros((0, 0))
 
 
@@ -94,6 +187,7 @@ class SilhouetteModel:
             [_subsample(o.points_lidar, cfg.max_interior_points) for o in self.obs]
         )
         self.misses = stack_points([o.silhouette.miss_lidar for o in self.obs])
+        self.fields = FieldStack.from_fields([o.field for o in self.obs])
         self._outlines: list[FloatArray] | None = None
 
     @property
@@ -112,10 +206,11 @@ class SilhouetteModel:
         cfg, e = self.cfg, mask_dilation_px
         sampling = edge_sampling_px(self.edges, self.camera, at)
         sigma = cfg.mask_sigma_px
+        f = self.fields
         terms: list[Term] = [
-            EdgeTerm(self.obs, self.camera, cfg, self.edges, sampling, e),
-            MissTerm(self.obs, self.camera, *self.misses, sigma, cfg.miss_weight, e),
-            InteriorTerm(self.obs, self.camera, *self.interior, sigma, cfg.interior_weight, e),
+            EdgeTerm(self.obs, self.camera, cfg, self.edges, sampling, e, f),
+            MissTerm(self.obs, self.camera, *self.misses, sigma, cfg.miss_weight, e, f),
+            InteriorTerm(self.obs, self.camera, *self.interior, sigma, cfg.interior_weight, e, f),
         ]
         if coverage:
             terms.append(
@@ -123,4 +218,4 @@ class SilhouetteModel:
                     self.obs, self.camera, self.outlines, cfg.mask_sigma_px, cfg.coverage_weight
                 )
             )
-        return Problem(terms)
+        return Problem(terms, self.fields)

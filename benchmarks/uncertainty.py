@@ -43,7 +43,12 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def trial(args: tuple[str, int, float]) -> tuple[str, list[float], list[float] | None]:
+BOOTSTRAP_METHODS = ("resolve", "warm", "linear")
+
+
+def trial(
+    args: tuple[str, int, float],
+) -> tuple[str, list[float], dict[str, list[float]] | None]:
     case, seed, inflation = args
     scenario, kw = CASES[case]
     s = simulate(named_scenario(scenario, images=False, **kw), seed=seed)
@@ -53,21 +58,24 @@ def trial(args: tuple[str, int, float]) -> tuple[str, list[float], list[float] |
     E = invert_T(s.T_cam_lidar_true) @ r.T_cam_lidar
     err = np.r_[Rotation.from_matrix(E[:3, :3]).as_rotvec(), E[:3, 3]]
     sd = np.sqrt(np.diag(np.array(r.uncertainty.covariance)))
-    boot = None
+    boot: dict[str, list[float]] = {}
     if len(obs) >= cfg.quality.bootstrap_min_observations:
-        b = bootstrap_spread(
-            obs,
-            s.dataset.camera,
-            r.T_cam_lidar,
-            cfg.objective,
-            cfg.solver,
-            r.uncertainty,
-            20,
-            seed=seed,
-        )
-        sd_b = np.r_[np.radians(b["sigma_rpy_deg"]), b["sigma_xyz_m"]]
-        boot = (err / np.maximum(sd_b, 1e-12)).tolist() + list(b["ratio"])
-    return case, (err / sd).tolist(), boot
+        for method in BOOTSTRAP_METHODS:
+            b = bootstrap_spread(
+                obs,
+                s.dataset.camera,
+                r.T_cam_lidar,
+                cfg.objective,
+                cfg.solver,
+                r.uncertainty,
+                20,
+                seed=seed,
+                mask_dilation_px=r.mask_dilation_px or 0.0,
+                method=method,
+            )
+            sd_b = np.r_[np.radians(b["sigma_rpy_deg"]), b["sigma_xyz_m"]]
+            boot[method] = (err / np.maximum(sd_b, 1e-12)).tolist() + list(b["ratio"])
+    return case, (err / sd).tolist(), boot or None
 
 
 def main() -> None:
@@ -92,19 +100,30 @@ def main() -> None:
             f"| {c} | " + " | ".join(f"{v:.2f}" for v in per) + f" | {np.sqrt((Z**2).mean()):.2f} |"
         )
     print()
-    print("bootstrap over observations (20 resamples): RMS of error / bootstrap sigma, and")
-    print("bootstrap sigma / reported sigma (median, max over axes and seeds)")
-    print("| case | error / bootstrap sigma RMS | ratio median | ratio max |")
-    print("|---|---|---|---|")
+    print("bootstrap over observations (20 resamples) by each method (resolve / warm / linear):")
+    print("RMS of error / bootstrap sigma, bootstrap sigma / reported sigma (median, max over axes")
+    print("and seeds), and each method's bootstrap sigma / the re-solved one (median, 10-90%)")
+    print(
+        "| case | error / bootstrap sigma RMS | ratio median | ratio max "
+        "| warm / resolve | linear / resolve |"
+    )
+    print("|---|---|---|---|---|---|")
     for c in CASES:
-        B = np.array([b for cc, _, b in rows if cc == c and b is not None])
-        if len(B) == 0:
-            print(f"| {c} | (fewer than 3 observations: not run) | | |")
+        found = [b for cc, _, b in rows if cc == c and b is not None]
+        if not found:
+            print(f"| {c} | (fewer than 3 observations: not run) | | | | |")
             continue
-        z, ratio = B[:, :6], B[:, 6:]
-        print(
-            f"| {c} | {np.sqrt((z**2).mean()):.2f} | {np.median(ratio):.2f} | {ratio.max():.2f} |"
-        )
+        B = {m: np.array([b[m] for b in found]) for m in BOOTSTRAP_METHODS}
+        z = " / ".join(f"{np.sqrt((B[m][:, :6] ** 2).mean()):.2f}" for m in BOOTSTRAP_METHODS)
+        med = " / ".join(f"{np.median(B[m][:, 6:]):.2f}" for m in BOOTSTRAP_METHODS)
+        top = " / ".join(f"{B[m][:, 6:].max():.2f}" for m in BOOTSTRAP_METHODS)
+        agree = []
+        for m in ("warm", "linear"):
+            a = (B[m][:, 6:] / np.maximum(B["resolve"][:, 6:], 1e-12)).ravel()
+            agree.append(
+                f"{np.median(a):.2f} ({np.percentile(a, 10):.2f}-{np.percentile(a, 90):.2f})"
+            )
+        print(f"| {c} | {z} | {med} | {top} | {agree[0]} | {agree[1]} |")
 
 
 if __name__ == "__main__":

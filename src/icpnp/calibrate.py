@@ -123,6 +123,7 @@ def calibrate(
             result.uncertainty,
             cfg.quality.bootstrap_samples,
             mask_dilation_px=result.mask_dilation_px or 0.0,
+            method=cfg.quality.bootstrap_method,
         )
         result.uncertainty.bootstrap = boot
         result.checks += bootstrap_check(boot, len(observations), cfg.quality)

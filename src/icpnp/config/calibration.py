@@ -230,6 +230,11 @@ class QualityConfig(Section):
     bootstrap_samples: NonNegInt = 20
     """Bootstrap over observations (resampled with replacement, re-solved from the estimate) that
     checks the reported uncertainty; 0 disables. Needs at least ``bootstrap_min_observations``."""
+    bootstrap_method: Literal["warm", "resolve"] = "warm"
+    """How each bootstrap resample is solved: warm (the problem of all observations weighted
+    by the resample's counts, from its one-step Gauss-Newton estimate, 3 LM steps: a quarter of
+    the cost) or resolve (the problem rebuilt per resample, 8 LM steps from the estimate, as
+    costly as the solve); they agree within 0.85-1.1 (benchmarks/uncertainty.py)."""
     bootstrap_min_observations: Annotated[int, Range(ge=2)] = 3
     """Fewest observations for the bootstrap (with two, resamples are single views)."""
     bootstrap_disagreement: Annotated[float, Range(gt=1)] = 3.0

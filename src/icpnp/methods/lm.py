@@ -28,8 +28,9 @@ class RobustKernel(Protocol):
         """The loss's name (``huber``, ``cauchy``)."""
         ...
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
-        """IRLS weights (K,) and the total robust cost sum rho(r_i)."""
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
+        """IRLS weights (K,) and the total robust cost sum rho(r_i); with ``scale`` (K,), each
+        row counts that many times (weights and cost multiplied by it)."""
         ...
 
 
@@ -40,11 +41,11 @@ class Huber:
     k: float
     name: str = "huber"
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
         a = np.abs(r)
         w = np.where(a <= self.k, 1.0, self.k / np.maximum(a, 1e-12))
         cost = np.where(a <= self.k, 0.5 * r * r, self.k * a - 0.5 * self.k * self.k)
-        return w, float(cost.sum())
+        return _scaled(w, cost, scale)
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,15 @@ class Cauchy:
     k: float
     name: str = "cauchy"
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
         q = (np.abs(r) / self.k) ** 2
-        return 1.0 / (1.0 + q), float((0.5 * self.k * self.k * np.log1p(q)).sum())
+        return _scaled(1.0 / (1.0 + q), 0.5 * self.k * self.k * np.log1p(q), scale)
+
+
+def _scaled(w: FloatArray, cost: FloatArray, scale: FloatArray | None) -> tuple[FloatArray, float]:
+    if scale is None:
+        return w, float(cost.sum())
+    return w * scale, float((cost * scale).sum())
 
 
 def kernel(name: Loss, k: float) -> RobustKernel:
@@ -97,17 +104,28 @@ def levenberg_marquardt(
     robust: RobustKernel,
     max_iterations: int,
     solver: SolverConfig,
+    observation_weights: FloatArray | None = None,
 ) -> LMResult:
     """Robust (IRLS) Levenberg-Marquardt on the left perturbation of T_cam_lidar, from T0.
 
     Converged when a step is below the solver's tolerances, the relative cost decrease is
     negligible, or no downhill step exists (a local minimum). ``max_iterations = 0`` only
-    evaluates the cost at T0 (used to score an estimate).
+    evaluates the cost at T0 (used to score an estimate). ``observation_weights`` (n,): each
+    observation's rows count that many times (a bootstrap resample without rebuilding the
+    problem; every row must know its observation).
     """
     tol_rot, tol_trans = np.radians(solver.tol_rotation_deg), solver.tol_translation_m
     T = np.asarray(T0, dtype=float).copy()
+
+    def weigh(lin: Linearization) -> tuple[FloatArray, float]:
+        if observation_weights is None:
+            return robust.weights(lin.r)
+        if (lin.obs_index < 0).any():
+            raise ValueError("observation weights need every row's observation")
+        return robust.weights(lin.r, observation_weights[lin.obs_index])
+
     lin = problem.linearize(T)
-    w, cost = robust.weights(lin.r)
+    w, cost = weigh(lin)
     evaluations = 1
     lam = 1e-3
     history = [cost]
@@ -125,7 +143,7 @@ def levenberg_marquardt(
                 continue
             T_new = left_perturb(T, delta)
             lin_new = problem.linearize(T_new)  # its Jacobian only if the step is taken
-            w_new, cost_new = robust.weights(lin_new.r)
+            w_new, cost_new = weigh(lin_new)
             evaluations += 1
             if cost_new <= cost:
                 improved = True

@@ -84,6 +84,8 @@ class Rows:
     J: FloatArray | None
     n_invalid: int = 0
     J_rows: NDArray[np.int64] | None = None
+    obs_index: NDArray[np.int64] | None = None
+    """(K,) the observation of each row, when the term knows it (per-observation sums)."""
 
     def sparse_jacobian(self) -> tuple[NDArray[np.int64], FloatArray]:
         """(rows, J of those rows), whichever form the Jacobian was given in."""

@@ -135,11 +135,12 @@ class CoverageTerm:
                 j = s.memo["coverage"] = vi[nn]
             r[ok] = (s.uv[j] - m[ok]) * self._w[ok, None]  # the projected point moves onto m
         r_flat = r.ravel()
+        obs = np.repeat(mo, 2)
         if not jacobian:
-            return Rows(r_flat, None)
+            return Rows(r_flat, None, obs_index=obs)
         _, _, Ju = self.camera.project_with_jacobian(s.points_cam[j])
         pc, w = s.points_cam[j], self._w[ok, None]
         J = np.stack([chain_pose(pc, Ju[:, 0]) * w, chain_pose(pc, Ju[:, 1]) * w], 1)
         k = np.flatnonzero(ok)
         rows = np.stack([2 * k, 2 * k + 1], 1).ravel()
-        return Rows(r_flat, J.reshape(-1, 6), 0, rows)
+        return Rows(r_flat, J.reshape(-1, 6), 0, rows, obs)

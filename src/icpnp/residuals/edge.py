@@ -152,9 +152,9 @@ class EdgeTerm:
         r = np.where(s.valid, r, INVALID_RESIDUAL)
         n_invalid = int((~s.valid).sum())
         if Jw is None:
-            return Rows(r, None, n_invalid)
+            return Rows(r, None, n_invalid, obs_index=self.obs_index)
         rows = np.flatnonzero(usable)  # an unusable edge's whitened row is zero
-        return Rows(r, Jw[rows], n_invalid, rows)
+        return Rows(r, Jw[rows], n_invalid, rows, self.obs_index)
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors) (M, :func:`~icpnp.residuals.base.n_nuisances`), whitened like

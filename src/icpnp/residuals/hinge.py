@@ -35,6 +35,8 @@ class _Hinge:
     in_covariance = True
     needs_field = True
     side: float
+    invalid: float
+    """The residual of a point that does not project."""
 
     def __init__(
         self,
@@ -78,17 +80,18 @@ class _Hinge:
         Jn = scatter_nuisances(s.nuisance_rows(), self.obs_index, len(self.obs))
         return np.where(active[:, None], -self.side * Jn * self.w, 0.0)
 
-    def _rows(self, s: FieldSample, jacobian: bool, invalid: float) -> Rows:
-        """Rows: the distance on the wrong side, ``invalid`` where a point does not project;
-        the Jacobian only of the active rows (the hinge is flat elsewhere)."""
+    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
+        """Rows: the distance on the wrong side, :attr:`invalid` where a point does not
+        project; the Jacobian only of the active rows (the hinge is flat elsewhere)."""
+        invalid = self.invalid
         active = self._active(s)
         k = -self.side * self.w
         r = np.where(active, k * (s.d + self.dilation), np.where(s.valid, 0.0, invalid))
         n_invalid = int((~s.valid).sum()) if invalid else 0
         if not jacobian:
-            return Rows(r, None, n_invalid)
+            return Rows(r, None, n_invalid, obs_index=self.obs_index)
         rows = np.flatnonzero(active)
-        return Rows(r, k * s.pose_rows(rows), n_invalid, rows)
+        return Rows(r, k * s.pose_rows(rows), n_invalid, rows, self.obs_index)
 
 
 class InteriorTerm(_Hinge):
@@ -96,9 +99,7 @@ class InteriorTerm(_Hinge):
 
     kind = INTERIOR
     side = -1.0
-
-    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
-        return self._rows(s, jacobian, INVALID_RESIDUAL)
+    invalid = INVALID_RESIDUAL
 
 
 class MissTerm(_Hinge):
@@ -107,6 +108,4 @@ class MissTerm(_Hinge):
 
     kind = MISS
     side = 1.0
-
-    def rows(self, s: FieldSample, jacobian: bool) -> Rows:
-        return self._rows(s, jacobian, 0.0)
+    invalid = 0.0  # a missed ray that does not project is simply not inside the mask

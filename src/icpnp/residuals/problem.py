@@ -45,8 +45,11 @@ class Linearization:
         n_invalid: int,
         jacobian: Callable[[], list[Rows]] | None,
         offsets: list[int],
+        obs_index: NDArray[np.int64] | None = None,
     ) -> None:
         self.r, self.kind, self.in_covariance, self.n_invalid = r, kind, in_covariance, n_invalid
+        self.obs_index = np.full(len(r), -1, np.int64) if obs_index is None else obs_index
+        """(K,) the observation of each row (-1: not known)."""
         self._jacobian, self._offsets = jacobian, offsets
         self._sparse: tuple[NDArray[np.int64], FloatArray] | None = None
 
@@ -136,6 +139,7 @@ class Problem:
             [np.full(len(x.r), t.in_covariance) for t, x in zip(self.terms, rows, strict=True)]
         )
         offsets = np.cumsum([0] + [len(x.r) for x in rows])[:-1].tolist()
+        obs = [x.obs_index if x.obs_index is not None else np.full(len(x.r), -1) for x in rows]
         return Linearization(
             r,
             kind,
@@ -143,6 +147,7 @@ class Problem:
             sum(x.n_invalid for x in rows),
             jac if jacobian else None,
             offsets,
+            np.concatenate(obs).astype(np.int64) if obs else np.zeros(0, np.int64),
         )
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:

@@ -96,14 +96,15 @@ def calibrate(
     if any(set(f.masks) - set(f.object_clouds) for f in dataset.frames):
         say(f"finding the objects in {len(dataset.frames)} scans")
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
+    t_extract = time.perf_counter() - t0
     fields: dict[tuple[str, str], MaskField] = {}
     observations = dataset_observations(dataset, cfg, extraction, fields)
-    t_obs = time.perf_counter() - t0
+    t_obs = time.perf_counter() - t0 - t_extract
     say(f"solving ({method}, {len(observations)} observations)")
     result = solve(
         observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
     )
-    timings = {"observations": t_obs, **result.timings_s}
+    timings = {"extraction": t_extract, "observations": t_obs, **result.timings_s}
     if extraction is not None and cfg.extraction.refine:
         t0 = time.perf_counter()
         say("refining the object points with the calibration")

@@ -297,6 +297,8 @@ class Camera:
     def _project(
         self, p: FloatArray, jacobian: bool
     ) -> tuple[FloatArray, BoolArray, FloatArray | None]:
+        if self.distortion_model == "none":
+            return self._project_pinhole(p, jacobian)
         z = p[:, 2]
         valid = np.isfinite(p).all(axis=1) & (z > MIN_DEPTH_M)
         zs = np.where(valid, z, 1.0)
@@ -323,6 +325,34 @@ class Camera:
         J[:, 0] = K[0, 0] * A[:, 0] + K[0, 1] * A[:, 1]
         J[:, 1] = K[1, 1] * A[:, 1]
         J[~valid] = 0.0
+        return uv, valid, J
+
+    def _project_pinhole(
+        self, p: FloatArray, jacobian: bool
+    ) -> tuple[FloatArray, BoolArray, FloatArray | None]:
+        """:meth:`_project` without distortion, written out (the solver's inner loop: the
+        general path spends most of its time on the distortion's bookkeeping)."""
+        n = len(p)
+        z = p[:, 2]
+        valid = np.isfinite(p).all(axis=1) & (z > MIN_DEPTH_M)
+        inv_z = 1.0 / np.where(valid, z, 1.0)
+        x = np.where(valid, p[:, 0] * inv_z, 0.0)
+        y = np.where(valid, p[:, 1] * inv_z, 0.0)
+        K = self.K
+        fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+        uv = np.empty((n, 2))
+        uv[:, 0] = fx * x + s * y + K[0, 2]
+        uv[:, 1] = fy * y + K[1, 2]
+        uv[~valid] = np.nan
+        if not jacobian:
+            return uv, valid, None
+        iz = np.where(valid, inv_z, 0.0)
+        J = np.zeros((n, 2, 3))
+        J[:, 0, 0] = fx * iz
+        J[:, 0, 1] = s * iz
+        J[:, 0, 2] = -(fx * x + s * y) * iz
+        J[:, 1, 1] = fy * iz
+        J[:, 1, 2] = -fy * y * iz
         return uv, valid, J
 
     def in_image(self, uv_px: ArrayLike, margin_px: float = 0.0) -> BoolArray:

@@ -6,7 +6,7 @@ Jacobian wrt the left perturbation) and a kernel; it knows nothing of masks or l
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -14,7 +14,6 @@ from numpy.typing import NDArray
 
 from icpnp.config import ObjectiveConfig, SolverConfig
 from icpnp.config.calibration import Loss
-from icpnp.geometry import left_perturb
 from icpnp.residuals import Linearization, Problem
 
 FloatArray = NDArray[np.float64]
@@ -85,17 +84,23 @@ def fine_kernel(cfg: ObjectiveConfig) -> RobustKernel:
 @dataclass
 class LMResult:
     """Outcome of :func:`levenberg_marquardt`: the estimate, its robust cost, the iterations run,
-    whether it stopped at a minimum, the cost per iteration and the final Gauss-Newton matrix
-    (6, 6)."""
+    whether it stopped at a minimum, the cost per iteration, the evaluations made, and the last
+    linearization with its robust weights (the final Gauss-Newton matrix :attr:`hessian`)."""
 
     T_cam_lidar: FloatArray
     cost: float
     iterations: int
     converged: bool
     history: list[float]
-    hessian: FloatArray
-    evaluations: int = 0
+    evaluations: int
     """Residual evaluations (projections of every point) the solve made."""
+    final: Linearization = field(repr=False)
+    weights: FloatArray = field(repr=False)
+
+    @property
+    def hessian(self) -> FloatArray:
+        """The Gauss-Newton matrix J'WJ (6, 6) at the estimate (computed when asked for)."""
+        return _normal_equations(self.final, self.weights)[0]
 
 
 def levenberg_marquardt(
@@ -137,11 +142,14 @@ def levenberg_marquardt(
         for _ in range(10):
             A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
             try:
-                delta = -np.linalg.solve(A, g)
+                delta: FloatArray = -np.linalg.solve(A, g).astype(float)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            T_new = left_perturb(T, delta)
+            if np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans:
+                break  # a step this small ends the solve whether it is taken or not: no need
+                # to evaluate it (at a minimum, the kinks of the hinges reject tiny steps)
+            T_new = _left_step(T, delta)
             lin_new = problem.linearize(T_new)  # its Jacobian only if the step is taken
             w_new, cost_new = weigh(lin_new)
             evaluations += 1
@@ -150,7 +158,9 @@ def levenberg_marquardt(
                 break
             lam *= 4.0
         if not improved:
-            converged = True  # no downhill step exists at this damping: a (local) minimum
+            # no downhill step exists at this damping, or the next step is negligible: a
+            # (local) minimum
+            converged = True
             break
         small = np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans
         rel = (cost - cost_new) / max(cost, 1e-12)
@@ -160,8 +170,7 @@ def levenberg_marquardt(
         if small or rel < 1e-10:
             converged = True
             break
-    H, _ = _normal_equations(lin, w)
-    return LMResult(T, cost, it, converged, history, H, evaluations)
+    return LMResult(T, cost, it, converged, history, evaluations, lin, w)
 
 
 def _normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -169,3 +178,20 @@ def _normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, Fl
     rows, Ja = lin.sparse_jacobian()
     wa = w[rows]
     return Ja.T @ (wa[:, None] * Ja), Ja.T @ (wa * lin.r[rows])
+
+
+def _left_step(T: FloatArray, delta: FloatArray) -> FloatArray:
+    """:func:`icpnp.geometry.left_perturb` written out (Rodrigues' formula): the solver takes
+    thousands of steps, and building a scipy Rotation costs more than a whole step's algebra."""
+    w = delta[:3]
+    th = float(np.sqrt(w @ w))
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        R = np.eye(3) + W
+    else:
+        R = np.eye(3) + (np.sin(th) / th) * W + ((1.0 - np.cos(th)) / (th * th)) * (W @ W)
+    out = np.empty((4, 4))
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ T[:3, 3] + delta[3:]
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out

@@ -87,7 +87,15 @@ class Problem:
         self.terms = list(terms)
         self.fields = fields
         self.evaluations = 0
-        """Residual evaluations so far (each one projection of every point)."""
+        """Residual evaluations so far (each one projection of every point): a counter for the
+        tests that guard the work done, never read by the solve."""
+        self._layout_cache: (
+            tuple[
+                tuple[int, ...],
+                tuple[NDArray[np.int8], NDArray[np.bool_], NDArray[np.int64], list[int]],
+            ]
+            | None
+        ) = None
         self._fused: list[FieldTerm] | None = None
         if fields is not None and all(hasattr(t, "rows") for t in self.terms):
             self._fused = cast(list[FieldTerm], self.terms)
@@ -132,23 +140,34 @@ class Problem:
                 return full
 
         r = np.concatenate([x.r for x in rows]) if rows else np.zeros(0)
+        kind, cov, obs, offsets = self._layout(rows)
+        return Linearization(
+            r, kind, cov, sum(x.n_invalid for x in rows), jac if jacobian else None, offsets, obs
+        )
+
+    def _layout(
+        self, rows: list[Rows]
+    ) -> tuple[NDArray[np.int8], NDArray[np.bool_], NDArray[np.int64], list[int]]:
+        """Each row's term code, whether it counts in the covariance, its observation, and
+        where each term's rows start: the same at every evaluation while the terms return as
+        many rows (kept, not rebuilt every iteration)."""
+        sizes = tuple(len(x.r) for x in rows)
+        if self._layout_cache is not None and self._layout_cache[0] == sizes:
+            return self._layout_cache[1]
         kind = np.concatenate(
             [np.full(len(x.r), t.kind, np.int8) for t, x in zip(self.terms, rows, strict=True)]
         )
         cov = np.concatenate(
             [np.full(len(x.r), t.in_covariance) for t, x in zip(self.terms, rows, strict=True)]
-        )
-        offsets = np.cumsum([0] + [len(x.r) for x in rows])[:-1].tolist()
-        obs = [x.obs_index if x.obs_index is not None else np.full(len(x.r), -1) for x in rows]
-        return Linearization(
-            r,
-            kind,
-            cov.astype(bool),
-            sum(x.n_invalid for x in rows),
-            jac if jacobian else None,
-            offsets,
-            np.concatenate(obs).astype(np.int64) if obs else np.zeros(0, np.int64),
-        )
+        ).astype(bool)
+        offsets = np.cumsum([0, *sizes])[:-1].tolist()
+        obs_parts = [
+            x.obs_index if x.obs_index is not None else np.full(len(x.r), -1) for x in rows
+        ]
+        obs = np.concatenate(obs_parts).astype(np.int64) if rows else np.zeros(0, np.int64)
+        layout = (kind, cov, obs, offsets)
+        self._layout_cache = (sizes, layout)
+        return layout
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors) of the rows that count in the covariance, stacked in the order of

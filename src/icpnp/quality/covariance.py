@@ -124,6 +124,10 @@ def uncertainty(
     if prior is not None and len(J):
         Jn = problem.nuisances(T)
         P = prior.variances((Jn.shape[1] - 4) // 3)
+        # a row with no pose and no model-error derivative adds nothing to any sum below (an
+        # inactive hinge: most rows): leave such rows out of the dense products
+        keep = active | (Jn != 0.0).any(axis=1)
+        J, r, w, Jn = J[keep], r[keep], w[keep], Jn[keep]
         est = [DILATION] if mask_dilation_px is not None and P[DILATION] > 0 else []
         con = [k for k in range(len(P)) if k not in est and P[k] > 0]
         A = np.concatenate([J, Jn[:, est]], axis=1)  # the estimated parameters' Jacobian

@@ -223,19 +223,22 @@ class FieldSample:
         J[~self.valid[sel]] = 0.0
         return J
 
-    def nuisance_rows(self) -> FloatArray:
-        """Jn (N, 4) of every point (see the class docstring)."""
+    def nuisance_rows(self, sel: NDArray[np.int64] | None = None) -> FloatArray:
+        """Jn (N, 4) of every point (see the class docstring), or (len(sel), 4) of points
+        ``sel`` only."""
         if self.Jn is not None:
-            return self.Jn
-        n = len(self.d)
-        a = self._d_point(np.arange(n))
+            return self.Jn if sel is None else self.Jn[sel]
+        idx = np.arange(len(self.d)) if sel is None else sel
+        n = len(idx)
+        a = self._d_point(idx)
         # a mask shifted by s: sdf(u - s); an outline moved outwards by e: sdf(u) - e;
         # a range offset b moves each point along its lidar ray: p_cam += b R p/|p|
-        p = self.points_lidar
+        p = self.points_lidar[idx]
         ray = p / np.maximum(np.linalg.norm(p, axis=1), 1e-9)[:, None]
         dr = np.einsum("nk,nk->n", a, ray @ self.R_cam_lidar.T)
-        Jn = np.stack([-self.grad[:, 0], -self.grad[:, 1], -np.ones(n), dr], axis=1)
-        Jn[~self.valid] = 0.0
+        g = self.grad[idx]
+        Jn = np.stack([-g[:, 0], -g[:, 1], -np.ones(n), dr], axis=1)
+        Jn[~self.valid[idx]] = 0.0
         return Jn
 
 

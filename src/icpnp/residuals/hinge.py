@@ -20,6 +20,7 @@ from icpnp.residuals.base import (
     MISS,
     FieldSample,
     Rows,
+    n_nuisances,
     sample_points,
     scatter_nuisances,
 )
@@ -76,9 +77,12 @@ class _Hinge:
         return self.nuisance_rows(self._sample(T_cam_lidar))
 
     def nuisance_rows(self, s: FieldSample) -> FloatArray:
-        active = self._active(s)
-        Jn = scatter_nuisances(s.nuisance_rows(), self.obs_index, len(self.obs))
-        return np.where(active[:, None], -self.side * Jn * self.w, 0.0)
+        active = np.flatnonzero(self._active(s))  # the other rows are zero: not computed
+        out = np.zeros((len(s.d), n_nuisances(len(self.obs))))
+        local = s.nuisance_rows(active)
+        out[active] = scatter_nuisances(local, self.obs_index[active], len(self.obs))
+        out[active] *= -self.side * self.w
+        return out
 
     def rows(self, s: FieldSample, jacobian: bool) -> Rows:
         """Rows: the distance on the wrong side, :attr:`invalid` where a point does not

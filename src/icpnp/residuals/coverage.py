@@ -33,11 +33,6 @@ SIGMA_FACTOR = 3.0
 """The term's sigma, in units of the mask's outline noise (the pairing's bias is a few px)."""
 
 
-SEPARATION = 1e9
-"""Observations are kept apart in the one KD-tree of all their projections by this offset along
-a third axis (pixels; projections are clipped well inside it)."""
-
-
 class CoverageTerm:
     """Outline samples to the nearest projected point of the same observation (2 rows each)."""
 
@@ -85,7 +80,6 @@ class CoverageTerm:
             if used
             else np.zeros(0)
         )
-        self._query = np.c_[self._outline, SEPARATION * self._outline_obs]
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """Not needed: the term does not count in the covariance."""
@@ -112,9 +106,29 @@ class CoverageTerm:
         )
         return self.rows(s, jacobian)
 
+    def _nearest(
+        self, uv: FloatArray, vi: NDArray[np.int64], ok: NDArray[np.bool_]
+    ) -> NDArray[np.int64]:
+        """For each outline sample ``ok``, the index of its observation's nearest projected
+        point among ``vi``: one 2-D tree per observation (unbalanced: built in half the time,
+        queried as fast; a 3-D tree over all observations kept apart by an offset is slower to
+        build and to query)."""
+        m, mo = self._outline[ok], self._outline_obs[ok]
+        j = np.empty(len(m), np.int64)
+        o = self.obs_index[vi]
+        order = np.argsort(o, kind="stable")
+        bounds = np.searchsorted(o[order], np.arange(len(self.obs) + 1))
+        for k in np.unique(mo):
+            pts = vi[order[bounds[k] : bounds[k + 1]]]
+            q = mo == k
+            tree = cKDTree(np.clip(uv[pts], -1e7, 1e7), balanced_tree=False)
+            _, nn = tree.query(m[q])
+            j[q] = pts[nn]
+        return j
+
     def rows(self, s: FieldSample, jacobian: bool) -> Rows:
-        """Each outline sample paired with its observation's nearest projection (one KD-tree
-        over every observation's projections, kept apart by :data:`SEPARATION`)."""
+        """Each outline sample paired with its observation's nearest projection (a KD-tree of
+        each observation's projections)."""
         m, mo = self._outline, self._outline_obs
         if len(m) == 0:
             return Rows(np.zeros(0), np.zeros((0, 6)) if jacobian else None)
@@ -129,10 +143,7 @@ class CoverageTerm:
             if isinstance(memo, np.ndarray):
                 j = memo
             else:
-                uv = np.clip(s.uv[vi], -1e-2 * SEPARATION, 1e-2 * SEPARATION)
-                tree = cKDTree(np.c_[uv, SEPARATION * self.obs_index[vi]])
-                _, nn = tree.query(self._query[ok])
-                j = s.memo["coverage"] = vi[nn]
+                j = s.memo["coverage"] = self._nearest(s.uv, vi, ok)
             r[ok] = (s.uv[j] - m[ok]) * self._w[ok, None]  # the projected point moves onto m
         r_flat = r.ravel()
         obs = np.repeat(mo, 2)

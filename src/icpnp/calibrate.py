@@ -108,7 +108,9 @@ def calibrate(
     if extraction is not None and cfg.extraction.refine:
         t0 = time.perf_counter()
         say("refining the object points with the calibration")
-        result, observations = _refine(dataset, extraction, result, method, cfg, fields)
+        result, observations = _refine(
+            dataset, extraction, result, method, cfg, fields, observations
+        )
         timings["refine"] = time.perf_counter() - t0
     if cfg.quality.bootstrap_samples > 0 and len(observations) >= max(
         cfg.quality.bootstrap_min_observations, 2
@@ -156,12 +158,13 @@ def _refine(
     method: str,
     cfg: CalibrationConfig,
     fields: dict[tuple[str, str], MaskField],
+    observations: list[Observation],
 ) -> tuple[CalibrationResult, list[Observation]]:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
     object (a cluster that merged two cars is cut to the masked one); solve again from there.
     A first round keeps a wide margin when the first result is poor, a second a tight one.
-    A round is kept only when it fits the masks better. Returns the result and its
-    observations."""
+    A round is kept only when it fits the masks better. ``observations``: the result's (the
+    extraction's as it stands, not rebuilt here). Returns the result and its observations."""
     from icpnp.objects import refine_with_extrinsic
 
     rms_px = np.nanmedian([o.edge_rms_px for o in result.observations])
@@ -169,7 +172,6 @@ def _refine(
     if not result.quality_ok and np.isfinite(rms_px):
         margins.insert(0, float(np.clip(3.0 * rms_px, 6.0, 40.0)))
     base = extraction.snapshot()  # every round re-selects from the original clusters
-    observations = dataset_observations(dataset, cfg, extraction, fields)
     for margin in margins:
         kept = extraction.snapshot()
         extraction.restore(base)

@@ -36,6 +36,7 @@ from icpnp.dataset import ReadOptions, load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
 from icpnp.dataset.files import atomic_write_text
 from icpnp.dataset.types import Dataset
+from icpnp.errors import ConfigError
 from icpnp.result import CalibrationResult
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,10 @@ def run_calibration(
     t0 = time.perf_counter()
     config = load_config(config_path)
     if config_changes:
-        config = override(config, config_changes)
+        try:
+            config = override(config, config_changes)
+        except ConfigError as err:
+            raise ConfigError(f"--set {str(err).removeprefix('config.')}") from None
     T_init = read_extrinsic(init) if init is not None else None
     say = progress or (lambda stage: None)
     say(f"reading {data}")

@@ -17,6 +17,7 @@ from icpnp.residuals.base import (
     INTERIOR,
     INVALID_RESIDUAL,
     MISS,
+    FieldSample,
     Rows,
     sample_fields,
     scatter_nuisances,
@@ -25,11 +26,15 @@ from icpnp.residuals.base import (
 FloatArray = NDArray[np.float64]
 
 
-class InteriorTerm:
-    """max(0, signed distance) of object points (a subsample: the hinge is zero for nearly all)."""
+class _Hinge:
+    """max(0, side * corrected signed distance) of points, in units of the mask's noise."""
 
-    kind = INTERIOR
+    kind: int
     in_covariance = True
+    side: float
+    """+1: the points must be inside (a positive distance costs); -1: outside."""
+    counts_invalid: bool
+    """Points that do not project cost :data:`INVALID_RESIDUAL` (and are counted)."""
 
     def __init__(
         self,
@@ -49,13 +54,16 @@ class InteriorTerm:
         self.w = np.sqrt(weight) / sigma_px
         self.dilation = mask_dilation_px
 
+    def _active(self, s: FieldSample) -> NDArray[np.bool_]:
+        return s.valid & (self.side * (s.d + self.dilation) > 0) & ~s.cut
+
     def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
         s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        d = s.d + self.dilation
-        outside = s.valid & (d > 0) & ~s.cut
-        r = np.where(outside, d * self.w, np.where(s.valid, 0.0, INVALID_RESIDUAL))
-        J = None if s.Jd is None else np.where(outside[:, None], s.Jd * self.w, 0.0)
-        return Rows(r, J, int((~s.valid).sum()))
+        on = self._active(s)
+        off = np.where(s.valid, 0.0, INVALID_RESIDUAL) if self.counts_invalid else 0.0
+        r = np.where(on, self.side * (s.d + self.dilation) * self.w, off)
+        J = None if s.Jd is None else np.where(on[:, None], self.side * s.Jd * self.w, 0.0)
+        return Rows(r, J, int((~s.valid).sum()) if self.counts_invalid else 0)
 
     def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
         """d(r)/d(model errors), rows of the active hinges only."""
@@ -63,47 +71,21 @@ class InteriorTerm:
             self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
         )
         assert s.Jn is not None
-        outside = s.valid & (s.d + self.dilation > 0) & ~s.cut
         Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
-        return np.where(outside[:, None], Jn * self.w, 0.0)
+        return np.where(self._active(s)[:, None], self.side * Jn * self.w, 0.0)
 
 
-class MissTerm:
-    """max(0, -signed distance) of the first missed ray past each edge."""
+class InteriorTerm(_Hinge):
+    """Object points (a subsample: the hinge is zero for nearly all) must project inside."""
+
+    kind = INTERIOR
+    side = 1.0
+    counts_invalid = True
+
+
+class MissTerm(_Hinge):
+    """The first missed ray past each edge, at the edge's range, must project outside."""
 
     kind = MISS
-    in_covariance = True
-
-    def __init__(
-        self,
-        observations: list[Observation],
-        camera: Camera,
-        points_lidar: FloatArray,
-        obs_index: NDArray[np.int64],
-        sigma_px: float,
-        weight: float,
-        mask_dilation_px: float = 0.0,
-    ) -> None:
-        """Args as :class:`InteriorTerm`; the points are the missed rays at the edge's range."""
-        self.obs, self.camera = observations, camera
-        self.points, self.obs_index = points_lidar, obs_index
-        self.w = np.sqrt(weight) / sigma_px
-        self.dilation = mask_dilation_px
-
-    def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Rows:
-        s = sample_fields(self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, jacobian)
-        d = s.d + self.dilation
-        inside = s.valid & (d < 0) & ~s.cut
-        r = np.where(inside, -d * self.w, 0.0)
-        J = None if s.Jd is None else np.where(inside[:, None], -s.Jd * self.w, 0.0)
-        return Rows(r, J, 0)
-
-    def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray:
-        """d(r)/d(model errors), rows of the active hinges only."""
-        s = sample_fields(
-            self.obs, self.camera, self.points, self.obs_index, T_cam_lidar, False, True
-        )
-        assert s.Jn is not None
-        inside = s.valid & (s.d + self.dilation < 0) & ~s.cut
-        Jn = scatter_nuisances(s.Jn, self.obs_index, len(self.obs))
-        return np.where(inside[:, None], -Jn * self.w, 0.0)
+    side = -1.0
+    counts_invalid = False

@@ -51,14 +51,21 @@ def refine_with_extrinsic(
                     f"{key[0]}/{key[1]}: object points found again with the calibration",
                 )
             )
+    # each scan projected once, whatever its number of objects
+    projected: dict[str, tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.int64]]] = {}
+    ranges: dict[str, FloatArray] = {}
     for key, idx in list(ext.indices.items()):
         f, seg = frames[key[0]], ext.segmentation[key[0]]
         m8 = f.masks[key[1]].astype(np.uint8)
         dil, ero = cv2.dilate(m8, kernel).astype(bool), cv2.erode(m8, kernel).astype(bool)
-        uv, ok = camera.project(transform_points(T_cam_lidar, f.cloud.points))
-        ok &= camera.in_image(uv)
-        px = np.zeros((len(uv), 2), np.int64)
-        px[ok] = np.rint(uv[ok]).astype(np.int64)
+        if f.stem not in projected:
+            pc = transform_points(T_cam_lidar, f.cloud.points)
+            uv, ok = camera.project(pc)
+            ok &= camera.in_image(uv)
+            px = np.zeros((len(uv), 2), np.int64)
+            px[ok] = np.rint(uv[ok]).astype(np.int64)
+            projected[f.stem] = (pc, uv, ok, px)
+        pc, uv, ok, px = projected[f.stem]
         in_dil = ok & dil[px[:, 1], px[:, 0]]
         in_ero = ok & ero[px[:, 1], px[:, 0]]
         # the cluster's points beyond an image border the mask touches cannot be judged: keep
@@ -66,10 +73,12 @@ def refine_with_extrinsic(
         own = idx[in_dil[idx] | beyond[idx]]
         if len(own) < cfg.min_cluster_points:
             continue
-        r = np.linalg.norm(f.cloud.points, axis=1)
+        if f.stem not in ranges:
+            ranges[f.stem] = np.linalg.norm(f.cloud.points, axis=1)
+        r = ranges[f.stem]
         lo, hi = np.percentile(r[own], [5, 95])
         others = np.nonzero(in_ero & (seg.labels >= 0) & (r >= lo - 0.5) & (r <= hi + 0.5))[0]
-        new = _visible(np.union1d(own, others), transform_points(T_cam_lidar, f.cloud.points), uv)
+        new = _visible(np.union1d(own, others), pc, uv)
         delta = len(np.setxor1d(new, idx))
         if delta:
             changed += delta

@@ -98,7 +98,8 @@ def calibrate(
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
     t_extract = time.perf_counter() - t0
     fields: dict[tuple[str, str], MaskField] = {}
-    observations = dataset_observations(dataset, cfg, extraction, fields)
+    built: dict[tuple[str, str], tuple[object, Observation]] = {}
+    observations = dataset_observations(dataset, cfg, extraction, fields, built)
     t_obs = time.perf_counter() - t0 - t_extract
     say(f"solving ({method}, {len(observations)} observations)")
     result = solve(
@@ -109,7 +110,7 @@ def calibrate(
         t0 = time.perf_counter()
         say("refining the object points with the calibration")
         result, observations = _refine(
-            dataset, extraction, result, method, cfg, fields, observations
+            dataset, extraction, result, method, cfg, fields, observations, built
         )
         timings["refine"] = time.perf_counter() - t0
     if cfg.quality.bootstrap_samples > 0 and len(observations) >= max(
@@ -159,6 +160,7 @@ def _refine(
     cfg: CalibrationConfig,
     fields: dict[tuple[str, str], MaskField],
     observations: list[Observation],
+    built: dict[tuple[str, str], tuple[object, Observation]],
 ) -> tuple[CalibrationResult, list[Observation]]:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
     object (a cluster that merged two cars is cut to the masked one); solve again from there.
@@ -181,7 +183,7 @@ def _refine(
         refined = None
         if changed:
             try:
-                obs = dataset_observations(dataset, cfg, extraction, fields)
+                obs = dataset_observations(dataset, cfg, extraction, fields, built)
                 refined = solve(
                     obs, dataset.camera, result.T_cam_lidar, method, start="given", config=cfg
                 )
@@ -216,15 +218,19 @@ def dataset_observations(
     cfg: CalibrationConfig,
     extraction: Extraction | None = None,
     fields: dict[tuple[str, str], MaskField] | None = None,
+    built: dict[tuple[str, str], tuple[object, Observation]] | None = None,
 ) -> list[Observation]:
     """One observation per (frame, object mask), with the object's lidar points.
 
     Uses ``frame.object_clouds`` when the dataset supplies them, else the extraction's points;
     observations without points are skipped (the extraction says why). ``fields`` caches the
-    masks' look-up tables between calls (the masks do not change when the points are refined).
+    masks' look-up tables between calls (the masks do not change when the points are refined);
+    ``built`` keeps each observation with the cloud it was made from, reused while that cloud is
+    the same object (a refinement replaces only the clouds it changes).
     """
     obs: list[Observation] = []
     fields = {} if fields is None else fields
+    built = {} if built is None else built
     for f in dataset.frames:
         seg = extraction.segmentation.get(f.stem) if extraction is not None else None
         geometry = seg.geometry if seg is not None else ScanGeometry.from_cloud(f.cloud)
@@ -237,20 +243,23 @@ def dataset_observations(
             key = (f.stem, name)
             if key not in fields and mask.any():
                 fields[key] = MaskField.from_mask(mask)
-            obs.append(
-                make_observation(
-                    f.stem,
-                    name,
-                    cloud.points,
-                    mask,
-                    dataset.camera,
-                    geometry,
-                    ring=cloud.field("ring"),
-                    bottom_edges=cfg.objective.bottom_edges,
-                    min_points=cfg.quality.min_points,
-                    mask_field=fields.get(key),
-                )
+            if key in built and built[key][0] is cloud:
+                obs.append(built[key][1])
+                continue
+            o = make_observation(
+                f.stem,
+                name,
+                cloud.points,
+                mask,
+                dataset.camera,
+                geometry,
+                ring=cloud.field("ring"),
+                bottom_edges=cfg.objective.bottom_edges,
+                min_points=cfg.quality.min_points,
+                mask_field=fields.get(key),
             )
+            built[key] = (cloud, o)
+            obs.append(o)
     if not obs:
         raise CalibrationError("no observation has object points: nothing to calibrate")
     return obs

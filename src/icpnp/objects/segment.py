@@ -223,29 +223,48 @@ def merge_fragments(
 ) -> IntArray:
     """Join small clusters to a bigger one they nearly touch (a car roof seen at a grazing angle
     leaves its own ring-shaped cluster: far from the next ring in range, close in 3D)."""
-    valid = labels >= 0
-    if not valid.any():
+    valid = np.flatnonzero(labels >= 0)
+    if len(valid) == 0:
         return labels
-    uniq, counts = np.unique(labels[valid], return_counts=True)
+    uniq, inverse, counts = np.unique(labels[valid], return_inverse=True, return_counts=True)
     order = np.argsort(-counts)
-    out = labels.copy()
+    # each cluster's points, grouped once (a cluster is joined only to one bigger than itself,
+    # which is never joined in turn: its points when its turn comes are its own)
+    grouped = valid[np.argsort(inverse, kind="stable")]
+    starts = np.r_[0, np.cumsum(counts)]
+    joined = uniq.copy()
     big_trees: list[tuple[int, int, cKDTree]] = []
+    # each big cluster's box grown by the gap: a fragment outside it cannot be within the gap
+    lo = np.empty((len(uniq), 3))
+    hi = np.empty((len(uniq), 3))
+    sizes = np.empty(len(uniq))
     for k in order:
         lab, n = int(uniq[k]), int(counts[k])
-        pts = points[out == lab]
+        pts = points[grouped[starts[k] : starts[k + 1]]]
         target = None
-        for big_lab, big_n, tree in big_trees:
-            if (
-                n <= max_ratio * big_n
-                and np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any()
-            ):
-                target = big_lab
-                break
+        m = len(big_trees)
+        if m:
+            p_lo, p_hi = pts.min(axis=0), pts.max(axis=0)
+            near = (
+                (n <= max_ratio * sizes[:m])
+                & (lo[:m] <= p_hi).all(axis=1)
+                & (hi[:m] >= p_lo).all(axis=1)
+            )
+            for b in np.flatnonzero(near):  # in the order the big clusters came
+                big_lab, _, tree = big_trees[b]
+                if np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any():
+                    target = big_lab
+                    break
         if target is None:
             if n >= 30:
+                lo[len(big_trees)] = pts.min(axis=0) - max_gap_m
+                hi[len(big_trees)] = pts.max(axis=0) + max_gap_m
+                sizes[len(big_trees)] = n
                 big_trees.append((lab, n, cKDTree(pts)))
         else:
-            out[out == lab] = target
+            joined[k] = target
+    out = labels.copy()
+    out[valid] = joined[inverse]
     return out
 
 

@@ -135,6 +135,10 @@ def associate(
         return _single(masks, pools, usable, guesses, guess_margin_deg, notes)
     whole = [i for i in usable if not masks[i].cut]
     i0, i1 = _farthest_pair(cam_b, whole if len(whole) >= 2 else usable)
+    # each pool's bearings and unary costs as arrays: a pair's fit of every other mask is then
+    # one product per mask, not one per candidate
+    bearings = [np.array([c.bearing for _, c in p]).reshape(-1, 3) for p in pools]
+    unary = [np.array([u for u, _ in p]) for p in pools]
     best: Association | None = None
     for (_, c0), (_, c1) in itertools.product(pools[i0], pools[i1]):
         if c0 is c1:
@@ -150,15 +154,12 @@ def associate(
                 for k, c in enumerate(choice)
                 if c is not None and masks[k].frame == masks[i].frame
             }
-            opts = [
-                (u + (_angle_deg(R @ c.bearing, cam_b[i]) / _sigma_deg(masks[i])) ** 2, c)
-                for u, c in pools[i]
-                if id(c) not in taken
-            ]
-            if opts:
-                cost, c = min(opts, key=lambda o: o[0])
-                if cost < MISSING_COST:  # a bad fit costs more than leaving the mask unmatched
-                    choice[i] = c
+            cost = unary[i] + (_angle_deg(bearings[i] @ R.T, cam_b[i]) / _sigma_deg(masks[i])) ** 2
+            if taken:
+                cost[[id(c) in taken for _, c in pools[i]]] = np.inf
+            j = int(np.argmin(cost))  # the first of equal costs, as min() would
+            if cost[j] < MISSING_COST:  # a bad fit costs more than leaving the mask unmatched
+                choice[i] = pools[i][j][1]
         cand = _score(masks, choice, pools, cam_b, guesses, guess_margin_deg)
         if best is None or cand.score < best.score:
             best = cand

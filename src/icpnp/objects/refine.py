@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -56,8 +58,7 @@ def refine_with_extrinsic(
     ranges: dict[str, FloatArray] = {}
     for key, idx in list(ext.indices.items()):
         f, seg = frames[key[0]], ext.segmentation[key[0]]
-        m8 = f.masks[key[1]].astype(np.uint8)
-        dil, ero = cv2.dilate(m8, kernel).astype(bool), cv2.erode(m8, kernel).astype(bool)
+        dil, ero = _dilate_erode(f.masks[key[1]], kernel, k)
         if f.stem not in projected:
             pc = transform_points(T_cam_lidar, f.cloud.points)
             uv, ok = camera.project(pc)
@@ -86,6 +87,26 @@ def refine_with_extrinsic(
             ext.clouds[key] = f.cloud.select(new)
     ext.refined = changed > 0
     return changed
+
+
+def _dilate_erode(
+    mask: NDArray[np.bool_], kernel: NDArray[Any], k: int
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """The mask dilated and eroded by ``kernel`` (radius k), computed on the mask's box grown by
+    k + 1 pixels only (nothing changes farther out; an image border inside the box is the
+    image's own, so the border rule is the same)."""
+    dil = np.zeros(mask.shape, bool)
+    ero = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return dil, ero
+    h, w = mask.shape
+    r0, r1 = max(int(rows[0]) - k - 1, 0), min(int(rows[-1]) + k + 2, h)
+    c0, c1 = max(int(cols[0]) - k - 1, 0), min(int(cols[-1]) + k + 2, w)
+    m8 = mask[r0:r1, c0:c1].astype(np.uint8)
+    dil[r0:r1, c0:c1] = cv2.dilate(m8, kernel).astype(bool)
+    ero[r0:r1, c0:c1] = cv2.erode(m8, kernel).astype(bool)
+    return dil, ero
 
 
 def _beyond_touched_border(uv: FloatArray, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:

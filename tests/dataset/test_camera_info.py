@@ -312,10 +312,10 @@ def test_unreadable_file_raises_dataset_error(
 ) -> None:
     path = _write(tmp_path, ROS_CALIBRATION_YAML)
 
-    def refuse(self: Path, *args: object, **kwargs: object) -> str:
+    def refuse(self: Path, *args: object, **kwargs: object) -> bytes:
         raise PermissionError(13, "Permission denied", str(self))
 
-    monkeypatch.setattr(Path, "read_text", refuse)
+    monkeypatch.setattr(Path, "read_bytes", refuse)
     with pytest.raises(DatasetError, match="cannot read") as info:
         read_camera_info(path)
     assert str(path) in str(info.value)

@@ -284,7 +284,7 @@ def test_unreadable_file_raises_dataset_error(
     def refuse(self: Path, *args: object, **kwargs: object) -> str:
         raise PermissionError(13, "Permission denied", str(self))
 
-    monkeypatch.setattr(Path, "read_text", refuse)
+    monkeypatch.setattr(Path, "read_bytes", refuse)
     _raises_naming(path, "cannot read")
 
 

@@ -29,14 +29,14 @@ def test_header_size_matches_the_decoded_size(tmp_path: Path, suffix: str, w: in
     assert read_image(path).shape == (h, w, 3)
 
 
-def test_progressive_jpeg_and_unknown_formats(tmp_path: Path) -> None:
+def test_progressive_jpeg_and_tiff_sizes_from_their_headers(tmp_path: Path) -> None:
     img = np.random.default_rng(0).integers(0, 255, (40, 64, 3), dtype=np.uint8)
     prog = tmp_path / "p.jpg"
     cv2.imwrite(str(prog), img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
     assert image_size(prog) == (64, 40)
     tif = tmp_path / "t.tiff"
     cv2.imwrite(str(tif), img)
-    assert image_size(tif) is None  # no header parser: the decoder judges it
+    assert image_size(tif) == (64, 40)  # from the first image file directory
     assert read_image(tif, (64, 40)).shape == (40, 64, 3)
 
 

@@ -62,7 +62,7 @@ HEADER = (
 def _as_T(value: Any, key: str, path: Path) -> np.ndarray:
     try:
         T = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise DatasetError(f"{path}: '{key}' is not a numeric matrix") from err
     if T.shape == (3, 4):
         T = np.vstack([T, [0.0, 0.0, 0.0, 1.0]])
@@ -80,7 +80,7 @@ def _as_pose(quat_xyzw: Any, translation: Any, key: str, path: Path) -> np.ndarr
     try:
         q = np.asarray(quat_xyzw, dtype=float).reshape(4)
         t = np.asarray(translation, dtype=float).reshape(3)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise DatasetError(
             f"{path}: '{key}' needs a translation of 3 numbers and a quaternion_xyzw of 4"
         ) from err
@@ -97,7 +97,7 @@ def _as_rpy_pose(rpy_deg: Any, translation: Any, key: str, path: Path) -> np.nda
     try:
         rpy = np.asarray(rpy_deg, dtype=float).reshape(3)
         t = np.asarray(translation, dtype=float).reshape(3)
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         raise DatasetError(
             f"{path}: '{key}' needs a position_m of 3 numbers and an rpy_deg of 3"
         ) from err

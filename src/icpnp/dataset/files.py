@@ -4,9 +4,18 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import yaml
+
+from icpnp.dataset.limits import (
+    MAX_INT_DIGITS,
+    MAX_YAML_DEPTH,
+    MAX_YAML_NODES,
+    read_text,
+)
 from icpnp.errors import DatasetError
 
 
@@ -44,15 +53,96 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 
 
 def read_yaml(path: str | os.PathLike[str]) -> Any:
-    """Parse a YAML file; a missing, unreadable or malformed file is a DatasetError naming it."""
-    import yaml
+    """Parse a YAML file with bounds: at most :data:`~icpnp.dataset.limits.MAX_TEXT_BYTES`,
+    collections nested at most :data:`~icpnp.dataset.limits.MAX_YAML_DEPTH` deep, aliases
+    expanding to at most :data:`~icpnp.dataset.limits.MAX_YAML_NODES` nodes, integers of at
+    most :data:`~icpnp.dataset.limits.MAX_INT_DIGITS` digits.
+
+    The bounds are checked on the parser's event stream, which is read without recursion,
+    before anything is built: a file nested 100,000 levels deep or a billion-laughs file of
+    anchors is refused in milliseconds instead of exhausting the stack or the memory (PyYAML's
+    composer recurses per level; aliases share objects that numpy then copies out in full).
+
+    Raises:
+        DatasetError: missing, unreadable, too large, too deep, too many nodes, or not valid
+            YAML (the file is named).
+    """
+    path = Path(path)
+    text = read_text(path, what="YAML file")
+    try:
+        check_yaml_bounds(yaml.parse(text, Loader=_BoundedLoader), path)
+        return yaml.load(text, Loader=_BoundedLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as err:
+        raise DatasetError(f"{path}: not valid YAML ({_first_line(err)})") from err
+    except (ValueError, OverflowError) as err:  # e.g. a timestamp like 2001-02-30
+        raise DatasetError(f"{path}: not valid YAML ({_first_line(err)})") from err
+
+
+def check_yaml_bounds(events: Iterable[Any], where: object) -> None:
+    """Walk YAML parser events; refuse nesting deeper than MAX_YAML_DEPTH and more than
+    MAX_YAML_NODES nodes once aliases are expanded (each alias counts its anchor's size)."""
+    expanded = 0
+    open_: list[tuple[str | None, int]] = []  # (anchor, expanded count at its start)
+    sizes: dict[str, int] = {}
+    for event in events:
+        if isinstance(event, yaml.CollectionStartEvent):
+            open_.append((event.anchor, expanded))
+            expanded += 1
+            if len(open_) > MAX_YAML_DEPTH:
+                raise DatasetError(f"{where}: YAML nested deeper than {MAX_YAML_DEPTH} levels")
+        elif isinstance(event, yaml.CollectionEndEvent) and open_:
+            anchor, start = open_.pop()
+            if anchor is not None:
+                sizes[anchor] = expanded - start
+        elif isinstance(event, yaml.AliasEvent):
+            expanded += sizes.get(event.anchor or "", 1)
+        elif isinstance(event, yaml.ScalarEvent):
+            expanded += 1
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+        if expanded > MAX_YAML_NODES:
+            raise DatasetError(
+                f"{where}: YAML expands to more than {MAX_YAML_NODES:,} nodes (aliases counted "
+                "in full)"
+            )
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """Parse a JSON file of at most MAX_TEXT_BYTES; nesting too deep for the decoder, numbers
+    of too many digits and malformed text are a DatasetError naming the file."""
+    import json
 
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: no such file")
+    text = read_text(path, what="JSON file")
     try:
-        return yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: not valid YAML ({str(err).splitlines()[0]})") from err
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
+        return json.loads(text)
+    except RecursionError as err:  # the C decoder unwinds cleanly at the recursion limit
+        raise DatasetError(f"{path}: JSON nested too deep") from err
+    except ValueError as err:  # JSONDecodeError, or an integer of more than 4300 digits
+        raise DatasetError(f"{path}: not valid JSON ({_first_line(err)})") from err
+
+
+def _first_line(err: BaseException) -> str:
+    """The error's message on one line (a YAML error's problem and where it is)."""
+    problem, mark = getattr(err, "problem", None), getattr(err, "problem_mark", None)
+    if problem:
+        text = f"{problem} at line {mark.line + 1}" if mark is not None else str(problem)
+    else:
+        text = str(err).strip()
+    line = text.splitlines()[0].strip() if text else type(err).__name__
+    return line if len(line) <= 160 else line[:157] + "..."
+
+
+def _int_constructor(loader: Any, node: Any) -> Any:
+    if len(str(node.value)) > MAX_INT_DIGITS:
+        raise yaml.constructor.ConstructorError(
+            None, None, f"an integer of {len(str(node.value))} digits", node.start_mark
+        )
+    return yaml.SafeLoader.construct_yaml_int(loader, node)
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader whose integers are at most MAX_INT_DIGITS long."""
+
+
+_BoundedLoader.add_constructor("tag:yaml.org,2002:int", _int_constructor)

@@ -3,8 +3,9 @@
 Every reader reads camera images, binary masks and instance-id masks through these functions, so
 that they all agree on what a mask pixel means and check sizes the same way:
 
-- :func:`image_size` reads the size from the file's header (PNG, JPEG, BMP) without decoding it,
-  so a wrong-size or absurdly large file is refused before any pixel is allocated;
+- :func:`image_size` reads the size from the file's header (PNG, JPEG, BMP, TIFF) without
+  decoding it, so a wrong-size or absurdly large file is refused before any pixel is allocated
+  (other formats are refused: OpenCV would decode them without that check);
 - :func:`read_image` gives a BGR uint8 image (grey converted; 16-bit scaled, not cut to its high
   byte);
 - :func:`read_mask` gives a boolean mask: nonzero = object for lossless files, above half range
@@ -14,13 +15,16 @@ that they all agree on what a mask pixel means and check sizes the same way:
 
 from __future__ import annotations
 
+import io
 import struct
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from icpnp.dataset.limits import charge, check_image_size, quiet_stderr
 from icpnp.errors import DatasetError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -40,69 +44,100 @@ def _png_size(head: bytes) -> tuple[int, int] | None:
 def _bmp_size(head: bytes) -> tuple[int, int] | None:
     if head[:2] != b"BM" or len(head) < 26:
         return None
+    if struct.unpack("<I", head[14:18])[0] == 12:  # OS/2 BITMAPCOREHEADER: 16-bit sizes
+        w, h = struct.unpack("<HH", head[18:22])
+        return int(w), int(h)
     w, h = struct.unpack("<ii", head[18:26])
     return int(w), abs(int(h))
 
 
-def _jpeg_size(path: Path) -> tuple[int, int] | None:
-    """Width and height from a JPEG's first start-of-frame segment (markers walked, no decode)."""
-    with path.open("rb") as f:
-        if f.read(2) != b"\xff\xd8":
+def _tiff_size(f: BinaryIO) -> tuple[int, int] | None:
+    """Width and height (tags 256, 257) of a classic TIFF's first image file directory."""
+    f.seek(0)
+    head = f.read(8)
+    order = {b"II*\x00": "<", b"MM\x00*": ">"}.get(head[:4])
+    if order is None or len(head) < 8:
+        return None
+    f.seek(struct.unpack(order + "I", head[4:8])[0])
+    raw = f.read(2)
+    if len(raw) < 2:
+        return None
+    size: dict[int, int] = {}
+    for _ in range(min(struct.unpack(order + "H", raw)[0], 512)):
+        entry = f.read(12)
+        if len(entry) < 12:
             return None
-        while True:
+        tag, kind = struct.unpack(order + "HH", entry[:4])
+        if tag in (256, 257) and kind in (3, 4):  # SHORT or LONG
+            fmt = order + ("H" if kind == 3 else "I")
+            size[tag] = int(struct.unpack_from(fmt, entry, 8)[0])
+    return (size[256], size[257]) if 256 in size and 257 in size else None
+
+
+def _jpeg_size(f: BinaryIO) -> tuple[int, int] | None:
+    """Width and height from a JPEG's first start-of-frame segment (markers walked, no decode)."""
+    f.seek(0)
+    if f.read(2) != b"\xff\xd8":
+        return None
+    while True:
+        byte = f.read(1)
+        while byte == b"\xff":  # fill bytes before a marker
             byte = f.read(1)
-            while byte == b"\xff":  # fill bytes before a marker
-                byte = f.read(1)
-            if not byte:
+        if not byte:
+            return None
+        marker = byte[0]
+        if marker in (0x01, *range(0xD0, 0xD8)):  # standalone markers carry no length
+            continue
+        raw = f.read(2)
+        if len(raw) < 2:
+            return None
+        length = struct.unpack(">H", raw)[0]
+        if marker in _JPEG_SOF:
+            seg = f.read(5)
+            if len(seg) < 5:
                 return None
-            marker = byte[0]
-            if marker in (0x01, *range(0xD0, 0xD8)):  # standalone markers carry no length
-                continue
-            raw = f.read(2)
-            if len(raw) < 2:
-                return None
-            length = struct.unpack(">H", raw)[0]
-            if marker in _JPEG_SOF:
-                seg = f.read(5)
-                if len(seg) < 5:
-                    return None
-                h, w = struct.unpack(">HH", seg[1:5])
-                return int(w), int(h)
-            if length < 2:
-                return None
-            f.seek(length - 2, 1)
-            # the next byte must start a marker; anything else is not a JPEG we can walk
-            peek = f.read(1)
-            if peek != b"\xff":
-                return None
-            f.seek(-1, 1)
+            h, w = struct.unpack(">HH", seg[1:5])
+            return int(w), int(h)
+        if length < 2:
+            return None
+        f.seek(length - 2, 1)
+        # the next byte must start a marker; anything else is not a JPEG we can walk
+        peek = f.read(1)
+        if peek != b"\xff":
+            return None
+        f.seek(-1, 1)
 
 
-def image_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) from the header of a PNG, JPEG or BMP file; None for other formats or a
-    header that cannot be parsed (the decoder then judges the file)."""
-    try:
-        with path.open("rb") as f:
-            head = f.read(32)
-        size = _png_size(head) or _bmp_size(head)
-        if size is None and head[:2] == b"\xff\xd8":
-            size = _jpeg_size(path)
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
+def header_size(f: BinaryIO) -> tuple[int, int] | None:
+    """(width, height) from the header of a PNG, JPEG, BMP or TIFF stream; None for another
+    format or a header that cannot be parsed."""
+    head = f.read(32)
+    size = _png_size(head) or _bmp_size(head)
+    if size is None and head[:2] == b"\xff\xd8":
+        size = _jpeg_size(f)
+    if size is None and head[:2] in (b"II", b"MM"):
+        size = _tiff_size(f)
     return size
 
 
+def image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the header of a PNG, JPEG, BMP or TIFF file (by its content, not
+    its suffix); None for other formats or a header that cannot be parsed."""
+    try:
+        with Path(path).open("rb") as f:
+            return header_size(f)
+    except OSError as err:
+        raise DatasetError(f"{path}: cannot read ({err.strerror or err})") from err
+
+
 def image_size_of(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file: from its header when it has one we read, else decoded.
+    """(width, height) of an image file, from its header (nothing is decoded).
 
     Raises:
-        DatasetError: the file is missing or cannot be decoded.
+        DatasetError: the file is missing, not a PNG/JPEG/BMP/TIFF, or its size is beyond
+            :data:`~icpnp.dataset.limits.MAX_IMAGE_PIXELS`.
     """
-    size = image_size(Path(path))
-    if size is not None:
-        return size
-    img = _decode(Path(path), None, "image", "")
-    return int(img.shape[1]), int(img.shape[0])
+    return _checked_size(Path(path), None, "image", "")
 
 
 def _check_size(
@@ -114,22 +149,67 @@ def _check_size(
         )
 
 
-def _decode(path: Path, expected: tuple[int, int] | None, kind: str, source: str) -> NDArray:
-    """Pixels as stored (IMREAD_UNCHANGED), the header's size checked before decoding."""
+def _checked_size(
+    path: Path, expected: tuple[int, int] | None, kind: str, source: str
+) -> tuple[int, int]:
+    """The header's size, checked against ``expected`` and the caps; refused when the content
+    is no format whose header we read (OpenCV decodes more formats, some without a bound on
+    what a tiny header may ask for)."""
     label = "mask image" if kind == "mask" else "image"
     if not path.is_file():
         raise DatasetError(f"{path}: cannot read the {label} (missing)")
     size = image_size(path)
-    if size is not None:
-        _check_size(path, size[0], size[1], expected, kind, source)
+    if size is None:
+        raise DatasetError(
+            f"{path}: cannot read the {label} (corrupt, or not a PNG, JPEG, BMP or TIFF image)"
+        )
+    _check_size(path, size[0], size[1], expected, kind, source)
+    check_image_size(size[0], size[1], path, label)
+    return size
+
+
+def _decode(path: Path, expected: tuple[int, int] | None, kind: str, source: str) -> NDArray:
+    """Pixels as stored (IMREAD_UNCHANGED), the header's size checked before decoding."""
+    label = "mask image" if kind == "mask" else "image"
+    w, h = _checked_size(path, expected, kind, source)
+    charge(w * h * (1 if kind == "mask" else 3), path)
     try:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        with quiet_stderr(path):
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     except cv2.error as err:
         raise DatasetError(f"{path}: cannot read the {label} (corrupt or not an image)") from err
     if img is None:
         raise DatasetError(f"{path}: cannot read the {label} (corrupt or not an image)")
     _check_size(path, int(img.shape[1]), int(img.shape[0]), expected, kind, source)
     return np.asarray(img)
+
+
+def decode_bytes(data: bytes, expected: tuple[int, int] | None, where: str) -> NDArray:
+    """Pixels of an encoded image held in memory (a bag's CompressedImage), as stored; the
+    header's size is checked against ``expected`` (width, height) and the caps first.
+
+    Raises:
+        DatasetError: not a PNG/JPEG/BMP/TIFF, a size other than ``expected``, or corrupt.
+    """
+    size = header_size(io.BytesIO(data))
+    if size is None:
+        raise DatasetError(
+            f"{where}: cannot decode the compressed image (not a PNG, JPEG, BMP or TIFF)"
+        )
+    if expected is not None and size != expected:
+        raise DatasetError(
+            f"{where}: image is {size[0]}x{size[1]} but the camera is {expected[0]}x{expected[1]}"
+        )
+    check_image_size(size[0], size[1], where)
+    charge(size[0] * size[1] * 3, where)
+    try:
+        with quiet_stderr(where):
+            pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        raise DatasetError(f"{where}: cannot decode the compressed image (corrupt)") from err
+    if pixels is None:
+        raise DatasetError(f"{where}: cannot decode the compressed image (corrupt)")
+    return np.asarray(pixels)
 
 
 def to_uint8(pixels: NDArray) -> NDArray[np.uint8]:

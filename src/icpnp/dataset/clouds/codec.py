@@ -11,12 +11,15 @@ columns into records. Read and write clouds with
 
 from __future__ import annotations
 
+import io
+import re
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from icpnp.dataset.limits import MAX_SCAN_BYTES, check_fits
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -25,15 +28,24 @@ if TYPE_CHECKING:
 _Columns = dict[str, NDArray[Any]]
 
 
+MAX_HEADER_BYTES = 1 << 20
+"""A PCD or PLY text header must end within this many bytes (real ones take a few hundred)."""
+
+
 def _header_lines(
     blob: bytes, where: str, fmt: str, is_last: Callable[[str], bool], last_name: str
 ) -> tuple[list[str], int]:
-    """Split the text header off a file: its non-empty lines and the offset of the body."""
+    """Split the text header off a file: its non-empty lines and the offset of the body.
+
+    Only the first :data:`MAX_HEADER_BYTES` are searched, so a file of newlines without the
+    closing line costs a bounded list, not one entry per line of the whole file.
+    """
     lines: list[str] = []
     pos = 0
-    while pos < len(blob):
-        newline = blob.find(b"\n", pos)
-        end = len(blob) if newline < 0 else newline
+    stop = min(len(blob), MAX_HEADER_BYTES)
+    while pos < stop:
+        newline = blob.find(b"\n", pos, stop)
+        end = stop if newline < 0 else newline
         try:
             line = blob[pos:end].decode("ascii").strip()
         except UnicodeDecodeError as err:
@@ -43,30 +55,68 @@ def _header_lines(
             lines.append(line)
             if is_last(line):
                 return lines, min(pos, len(blob))
-    raise DatasetError(f"{where}: {fmt} header has no {last_name} line")
+    within = f" in its first {MAX_HEADER_BYTES // 1024} KiB" if len(blob) > stop else ""
+    raise DatasetError(f"{where}: {fmt} header has no {last_name} line{within}")
 
 
 def _parse_ascii(
-    body: bytes, dtypes: list[np.dtype[Any]], n_rows: int, where: str
-) -> list[NDArray[Any]]:
-    """Parse whitespace-separated text holding ``n_rows`` rows of ``len(dtypes)`` values."""
-    tokens = body.split()
-    if len(tokens) != n_rows * len(dtypes):
+    body: bytes, dtype: np.dtype[Any], n_rows: int, where: str, skip_rows: int = 0
+) -> NDArray[Any]:
+    """Parse whitespace-separated text, one record of ``dtype`` a line, ``n_rows`` lines.
+
+    The count is checked against the text's length before parsing (each value takes at least
+    one character and a separator), then numpy's C parser reads the values straight into
+    ``dtype``: integers exactly and range-checked (a uint16 field holding 99999999 or -5 is an
+    error, not an overflow), floats correctly rounded, memory a small multiple of the result.
+    Lines after the ``n_rows`` records (another PLY element) are not read.
+    """
+    n_values = n_rows * _values_per_record(dtype)
+    if 2 * n_values > len(body) + 1:
         raise DatasetError(
-            f"{where}: ASCII data has {len(tokens)} values, expected {n_rows} points x "
-            f"{len(dtypes)} values"
+            f"{where}: ASCII data of {len(body):,} bytes cannot hold {n_rows:,} points x "
+            f"{_values_per_record(dtype)} values (truncated file or wrong header)"
         )
-    table = np.array(tokens, dtype=np.bytes_).reshape(n_rows, len(dtypes))
-    columns = []
-    for j, dtype in enumerate(dtypes):
-        try:
-            if dtype.kind == "f":
-                columns.append(table[:, j].astype(np.float64).astype(dtype))
-            else:
-                columns.append(table[:, j].astype(dtype))
-        except ValueError as err:
-            raise DatasetError(f"{where}: bad ASCII value in column {j + 1}: {err}") from err
-    return columns
+    check_fits(n_rows, dtype.itemsize, MAX_SCAN_BYTES, "ASCII data", where)
+    if n_rows == 0:
+        return np.zeros(0, dtype)
+    try:
+        table = np.loadtxt(
+            io.BytesIO(body),
+            dtype=dtype,
+            comments=None,
+            skiprows=skip_rows,
+            max_rows=n_rows,
+            ndmin=1,
+            encoding="latin-1",
+        )
+    except ValueError as err:
+        raise DatasetError(f"{where}: bad ASCII data: {_loadtxt_problem(err)}") from err
+    if len(table) != n_rows:
+        raise DatasetError(
+            f"{where}: ASCII data has {len(table):,} points, expected {n_rows:,} (truncated file?)"
+        )
+    return table
+
+
+def _values_per_record(dtype: np.dtype[Any]) -> int:
+    fields = dtype.fields or {}
+    return sum(int(np.prod(fields[n][0].shape, dtype=np.int64)) for n in dtype.names or ()) or 1
+
+
+def _loadtxt_problem(err: ValueError) -> str:
+    """numpy's message on one line, long values cut (it quotes the whole offending text)."""
+    text = " ".join(str(err).split())
+    text = re.sub(r"'([^']{0,24})[^']*'", lambda m: repr(m.group(1) + "..."), text)
+    text = text.split("; use `usecols`")[0]
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _ascii_dtype(dtypes: list[np.dtype[Any]], counts: list[int]) -> np.dtype[Any]:
+    """A packed structured dtype, one field per column (COUNT > 1: a subarray)."""
+    return np.dtype([
+        (f"f{i}", dt, (c,)) if c != 1 else (f"f{i}", dt)
+        for i, (dt, c) in enumerate(zip(dtypes, counts, strict=True))
+    ])  # fmt: skip
 
 
 def _format_ascii(columns: list[NDArray[Any]]) -> bytes:

@@ -16,7 +16,7 @@ of tokens, not bytes (decompressing PCL's 2.6 MB lidar scans takes a few tens of
 
 from __future__ import annotations
 
-__all__ = ["MAX_LITERAL", "MAX_MATCH", "MAX_OFFSET", "compress", "decompress"]
+__all__ = ["MAX_LITERAL", "MAX_MATCH", "MAX_OFFSET", "MAX_RATIO", "compress", "decompress"]
 
 MAX_LITERAL = 32
 """Longest literal run of one token, bytes."""
@@ -24,11 +24,17 @@ MAX_OFFSET = 8192
 """Farthest a back-reference may reach back from the output end, bytes."""
 MAX_MATCH = 264
 """Longest back-reference, bytes (7 + 255 + 2)."""
+MAX_RATIO = 88
+"""Most output bytes per input byte: a 3-byte back-reference token yields at most 264 bytes, so
+a stream claiming more than 88 times its length is corrupt (checked before decoding)."""
 _MIN_MATCH = 3
 
 
-def decompress(data: bytes | bytearray | memoryview, expected_size: int) -> bytes:
+def decompress(data: bytes | bytearray | memoryview, expected_size: int) -> bytearray:
     """Decode an LZF stream.
+
+    The output buffer is allocated once, at ``expected_size`` bytes, and filled in place: no
+    token can make it grow, and no copy is made at the end (a 128 MiB scan takes 128 MiB).
 
     Args:
         data: The compressed stream (bytes-like).
@@ -39,16 +45,21 @@ def decompress(data: bytes | bytearray | memoryview, expected_size: int) -> byte
 
     Raises:
         ValueError: The stream is corrupt: a token runs past the end of the input, a
-            back-reference points before the start of the output, or the output would not be
-            ``expected_size`` bytes long.
+            back-reference points before the start of the output, the output would not be
+            ``expected_size`` bytes long, or ``expected_size`` is more than :data:`MAX_RATIO`
+            times the input.
     """
     if expected_size < 0:
         raise ValueError(f"expected size {expected_size} is negative")
     src = bytes(data)
     n_in = len(src)
-    out = bytearray()
+    if expected_size > MAX_RATIO * n_in:
+        raise ValueError(
+            f"{n_in} bytes of LZF cannot decode to {expected_size} bytes (at most {MAX_RATIO}x)"
+        )
+    out = bytearray(expected_size)
     ip = 0
-    op = 0  # == len(out), kept in a local because it is cheaper than len()
+    op = 0  # bytes written so far
     while ip < n_in:
         ctrl = src[ip]
         ip += 1
@@ -58,7 +69,9 @@ def decompress(data: bytes | bytearray | memoryview, expected_size: int) -> byte
                 raise ValueError(
                     f"literal run at input byte {ip - 1} runs past the end of the input"
                 )
-            out += src[ip : ip + run]
+            if op + run > expected_size:
+                raise ValueError(f"stream decodes to more than the expected {expected_size} bytes")
+            out[op : op + run] = src[ip : ip + run]
             ip += run
             op += run
         else:
@@ -82,17 +95,15 @@ def decompress(data: bytes | bytearray | memoryview, expected_size: int) -> byte
             if op + length > expected_size:
                 raise ValueError(f"stream decodes to more than the expected {expected_size} bytes")
             if offset >= length:
-                out += out[start : start + length]
+                out[op : op + length] = out[start : start + length]
             else:
                 # The source overlaps its own output: it repeats the last `offset` bytes.
                 period = out[start:op]
-                out += (period * (length // offset + 1))[:length]
+                out[op : op + length] = (period * (length // offset + 1))[:length]
             op += length
-        if op > expected_size:
-            raise ValueError(f"stream decodes to more than the expected {expected_size} bytes")
     if op != expected_size:
         raise ValueError(f"stream decodes to {op} bytes, expected {expected_size}")
-    return bytes(out)
+    return out
 
 
 def compress(data: bytes | bytearray | memoryview) -> bytes:

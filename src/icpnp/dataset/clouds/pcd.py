@@ -18,12 +18,20 @@ from numpy.typing import NDArray
 
 from icpnp.dataset.clouds import lzf
 from icpnp.dataset.clouds.codec import (
+    _ascii_dtype,
     _Columns,
     _format_ascii,
     _header_lines,
     _pack_records,
     _parse_ascii,
     _storable_columns,
+)
+from icpnp.dataset.limits import (
+    MAX_FIELD_COUNT,
+    MAX_FIELDS,
+    MAX_SCAN_POINTS,
+    check_count,
+    check_fits,
 )
 from icpnp.errors import DatasetError
 
@@ -51,7 +59,11 @@ class _PcdLayout:
 
 
 def _parse_pcd_header(lines: list[str], where: str) -> _PcdLayout:
-    """Check the header entries of a PCD file and derive the record layout."""
+    """Check the header entries of a PCD file and derive the record layout.
+
+    Every number is range-checked (:mod:`icpnp.dataset.limits`) and field names must be unique
+    (``_`` padding aside) before any record is read.
+    """
     entries: dict[str, list[str]] = {}
     for line in lines:
         if line.startswith("#"):
@@ -61,41 +73,48 @@ def _parse_pcd_header(lines: list[str], where: str) -> _PcdLayout:
             raise DatasetError(f"{where}: not a PCD header line: {line[:40]!r}")
         entries["FIELDS" if key == "COLUMNS" else key] = values
 
-    def ints(key: str) -> list[int]:
+    def ints(key: str, cap: int) -> list[int]:
+        if len(entries[key]) > MAX_FIELDS:
+            raise DatasetError(f"{where}: PCD {key} line has more than {MAX_FIELDS} values")
         try:
             values = [int(v) for v in entries[key]]
         except ValueError as err:
-            raise DatasetError(f"{where}: bad PCD {key} line: {' '.join(entries[key])}") from err
-        if any(v < 0 for v in values):
-            raise DatasetError(f"{where}: negative value in PCD {key} line")
+            line = " ".join(entries[key])[:80]
+            raise DatasetError(f"{where}: bad PCD {key} line: {line}") from err
+        for v in values:
+            check_count(v, cap, f"PCD {key}", where)
         return values
 
     for key in ("FIELDS", "SIZE", "TYPE"):
         if key not in entries:
             raise DatasetError(f"{where}: PCD header has no {key} line")
-    names, sizes, types = entries["FIELDS"], ints("SIZE"), [t.upper() for t in entries["TYPE"]]
-    counts = ints("COUNT") if "COUNT" in entries else [1] * len(names)
+    names, sizes = entries["FIELDS"], ints("SIZE", 8)
+    types = [t.upper() for t in entries["TYPE"]]
+    counts = ints("COUNT", MAX_FIELD_COUNT) if "COUNT" in entries else [1] * len(names)
     if 0 in counts:
         raise DatasetError(f"{where}: PCD COUNT values must be at least 1")
     if not len(names) == len(sizes) == len(types) == len(counts):
         raise DatasetError(f"{where}: PCD FIELDS, SIZE, TYPE and COUNT differ in length")
+    repeated = sorted({n for n in names if n != "_" and names.count(n) > 1})
+    if repeated:
+        raise DatasetError(f"{where}: PCD field {repeated[0]!r} appears twice")
     dtypes = []
     for name, kind, size in zip(names, types, sizes, strict=True):
         if kind not in ("I", "U", "F") or size not in (1, 2, 4, 8) or (kind == "F" and size < 4):
             raise DatasetError(f"{where}: PCD field {name!r} has bad TYPE {kind} SIZE {size}")
         dtypes.append(np.dtype(f"<{kind.lower() if kind != 'F' else 'f'}{size}"))
-    width = ints("WIDTH")[0] if entries.get("WIDTH") else None
-    height = ints("HEIGHT")[0] if entries.get("HEIGHT") else 1
-    n_points = ints("POINTS")[0] if entries.get("POINTS") else None
+    width = ints("WIDTH", MAX_SCAN_POINTS)[0] if entries.get("WIDTH") else None
+    height = ints("HEIGHT", MAX_SCAN_POINTS)[0] if entries.get("HEIGHT") else 1
+    n_points = ints("POINTS", MAX_SCAN_POINTS)[0] if entries.get("POINTS") else None
     if n_points is None:
         if width is None:
             raise DatasetError(f"{where}: PCD header has neither POINTS nor WIDTH")
-        n_points = width * height
+        n_points = check_count(width * height, MAX_SCAN_POINTS, "PCD WIDTH x HEIGHT", where)
     elif width is not None and width * height != n_points:
         raise DatasetError(f"{where}: PCD WIDTH {width} x HEIGHT {height} != POINTS {n_points}")
     data = entries["DATA"][0].lower() if entries["DATA"] else ""
     if data not in _PCD_DATA_KINDS:
-        raise DatasetError(f"{where}: unknown PCD DATA kind {data!r}")
+        raise DatasetError(f"{where}: unknown PCD DATA kind {data[:20]!r}")
     return _PcdLayout(names, dtypes, counts, n_points, data)
 
 
@@ -104,12 +123,10 @@ def _read_pcd(blob: bytes, where: str) -> _Columns:
     layout = _parse_pcd_header(lines, where)
     body = memoryview(blob)[start:]
     if layout.data == "ascii":
-        flat = [dt for dt, c in zip(layout.dtypes, layout.counts, strict=True) for _ in range(c)]
-        values = _parse_ascii(bytes(body), flat, layout.n_points, where)
-        raw, first = [], 0
-        for count in layout.counts:
-            raw.append(np.stack(values[first : first + count], axis=1))
-            first += count
+        table = _parse_ascii(
+            bytes(body), _ascii_dtype(layout.dtypes, layout.counts), layout.n_points, where
+        )
+        raw = [table[f"f{i}"].reshape(layout.n_points, c) for i, c in enumerate(layout.counts)]
     elif layout.data == "binary":
         raw = _pcd_binary(body, layout, where)
     else:
@@ -121,8 +138,6 @@ def _read_pcd(blob: bytes, where: str) -> _Columns:
         if count != 1:
             logger.debug("%s: skipping PCD field %r with COUNT %d", where, name, count)
             continue
-        if name in columns:
-            raise DatasetError(f"{where}: PCD field {name!r} appears twice")
         columns[name] = np.array(column.reshape(-1), dtype=column.dtype.newbyteorder("="))
     return columns
 
@@ -134,12 +149,7 @@ def _pcd_record_bytes(layout: _PcdLayout) -> int:
 def _pcd_binary(body: memoryview, layout: _PcdLayout, where: str) -> list[NDArray[Any]]:
     """Row-major packed records -> one (N, COUNT) array per field."""
     record = _pcd_record_bytes(layout)
-    need = record * layout.n_points
-    if len(body) < need:
-        raise DatasetError(
-            f"{where}: binary data has {len(body)} bytes, expected {layout.n_points} points x "
-            f"{record} bytes = {need} (truncated file?)"
-        )
+    need = check_fits(layout.n_points, record, len(body), "PCD binary data", where)
     if len(body) > need:
         logger.warning("%s: ignoring %d bytes after the PCD binary data", where, len(body) - need)
     formats = [(dt, (c,)) for dt, c in zip(layout.dtypes, layout.counts, strict=True)]
@@ -151,7 +161,12 @@ def _pcd_binary(body: memoryview, layout: _PcdLayout, where: str) -> list[NDArra
 
 
 def _pcd_compressed(body: memoryview, layout: _PcdLayout, where: str) -> list[NDArray[Any]]:
-    """LZF-compressed column-major data -> one (N, COUNT) array per field."""
+    """LZF-compressed column-major data -> one (N, COUNT) array per field.
+
+    The sizes PCL stores in front of the stream are checked before decoding: the compressed
+    size against the bytes left, the uncompressed size against POINTS x record, the scan cap
+    and what LZF can expand to (:data:`~icpnp.dataset.clouds.lzf.MAX_RATIO`).
+    """
     if len(body) < 8:
         raise DatasetError(f"{where}: binary_compressed data has no size words (truncated file?)")
     compressed_size, uncompressed_size = struct.unpack_from("<II", body)
@@ -160,11 +175,18 @@ def _pcd_compressed(body: memoryview, layout: _PcdLayout, where: str) -> list[ND
             f"{where}: compressed size {compressed_size} is larger than the {len(body) - 8} "
             "bytes left in the file (truncated or corrupt)"
         )
-    need = _pcd_record_bytes(layout) * layout.n_points
+    record = _pcd_record_bytes(layout)
+    need = check_fits(
+        layout.n_points,
+        record,
+        lzf.MAX_RATIO * compressed_size,
+        f"PCD binary_compressed data (LZF expands at most {lzf.MAX_RATIO}x)",
+        where,
+    )
     if uncompressed_size != need:
         raise DatasetError(
             f"{where}: uncompressed size {uncompressed_size} does not match POINTS "
-            f"{layout.n_points} x {_pcd_record_bytes(layout)} bytes = {need}"
+            f"{layout.n_points} x {record} bytes = {need}"
         )
     try:
         data = lzf.decompress(body[8 : 8 + compressed_size], uncompressed_size)

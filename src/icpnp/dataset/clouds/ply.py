@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from icpnp.dataset.clouds.codec import (
+    _ascii_dtype,
     _Columns,
     _format_ascii,
     _header_lines,
@@ -20,6 +21,7 @@ from icpnp.dataset.clouds.codec import (
     _parse_ascii,
     _storable_columns,
 )
+from icpnp.dataset.limits import MAX_FIELDS, check_count, check_fits
 from icpnp.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -42,6 +44,10 @@ _PLY_FORMATS: dict[str, Literal["<", ">", "="]] = {
 }
 
 
+MAX_ELEMENT_COUNT = 1 << 40
+"""Largest count a PLY element may declare (the file's length bounds what is read)."""
+
+
 @dataclasses.dataclass
 class _PlyElement:
     name: str
@@ -58,8 +64,9 @@ def _parse_ply_header(lines: list[str], where: str) -> tuple[str, list[_PlyEleme
         try:
             if words[0] == "format" and words[1] in _PLY_FORMATS:
                 fmt = words[1]
-            elif words[0] == "element" and int(words[2]) >= 0:
-                elements.append(_PlyElement(words[1], int(words[2]), []))
+            elif words[0] == "element" and len(words) == 3:
+                count = check_count(int(words[2]), MAX_ELEMENT_COUNT, "PLY element count", where)
+                elements.append(_PlyElement(words[1], count, []))
             elif words[0] == "property" and words[1] == "list":
                 elements[-1].properties.append((words[4], "list"))
             elif words[0] == "property":
@@ -70,6 +77,17 @@ def _parse_ply_header(lines: list[str], where: str) -> tuple[str, list[_PlyEleme
             raise DatasetError(f"{where}: bad PLY header line {line[:40]!r}") from err
     if not fmt:
         raise DatasetError(f"{where}: PLY header has no supported format line")
+    for element in elements:
+        names = [name for name, _ in element.properties]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise DatasetError(
+                f"{where}: PLY element {element.name!r} has property {repeated[0]!r} twice"
+            )
+        if len(names) > MAX_FIELDS:
+            raise DatasetError(
+                f"{where}: PLY element {element.name!r} has more than {MAX_FIELDS} properties"
+            )
     return fmt, elements
 
 
@@ -82,20 +100,15 @@ def _read_ply(blob: bytes, where: str) -> _Columns:
     before, vertex = elements[: names.index("vertex")], elements[names.index("vertex")]
     if any(t == "list" for _, t in vertex.properties):
         raise DatasetError(f"{where}: PLY vertex element with list properties is unsupported")
+    if not vertex.properties:
+        raise DatasetError(f"{where}: PLY vertex element has no property")
     prop_names = [name for name, _ in vertex.properties]
     if fmt == "ascii":
-        rows = [line for line in blob[start:].splitlines() if line.strip()]
+        # other elements' lines before the vertex lines are skipped (PLY puts vertices first)
+        dtype = _ascii_dtype([np.dtype(t) for _, t in vertex.properties], [1] * len(prop_names))
         skip = sum(e.count for e in before)
-        if len(rows) < skip + vertex.count:
-            raise DatasetError(
-                f"{where}: PLY data has {len(rows)} lines, expected at least "
-                f"{skip + vertex.count} (truncated file?)"
-            )
-        dtypes = [np.dtype(t) for _, t in vertex.properties]
-        values = _parse_ascii(
-            b"\n".join(rows[skip : skip + vertex.count]), dtypes, vertex.count, where
-        )
-        return dict(zip(prop_names, values, strict=True))
+        table = _parse_ascii(blob[start:], dtype, vertex.count, where, skip_rows=skip)
+        return {name: table[f"f{i}"] for i, name in enumerate(prop_names)}
     endian = _PLY_FORMATS[fmt]
     offset = start
     for element in before:
@@ -106,12 +119,7 @@ def _read_ply(blob: bytes, where: str) -> _Columns:
             )
         offset += element.count * sum(np.dtype(t).itemsize for _, t in element.properties)
     dtype = np.dtype([(name, endian + t) for name, t in vertex.properties])
-    need = dtype.itemsize * vertex.count
-    if len(blob) - offset < need:
-        raise DatasetError(
-            f"{where}: PLY vertex data has {max(len(blob) - offset, 0)} bytes, expected "
-            f"{need} (truncated file?)"
-        )
+    check_fits(vertex.count, dtype.itemsize, max(len(blob) - offset, 0), "PLY vertex data", where)
     table = np.frombuffer(blob, dtype, vertex.count, offset)
     return {name: table[name].astype(table.dtype[name].newbyteorder("=")) for name in prop_names}
 

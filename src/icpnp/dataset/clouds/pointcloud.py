@@ -39,6 +39,15 @@ from icpnp.dataset.clouds.pcd import _PCD_DATA_KINDS, _encode_pcd, _read_pcd
 
 # _encode_ply is also imported from here by the tests; keep it importable from this module.
 from icpnp.dataset.clouds.ply import _encode_ply, _read_ply
+from icpnp.dataset.limits import (
+    MAX_FIELDS,
+    MAX_SCAN_POINTS,
+    MiB,
+    charge,
+    check_count,
+    check_fits,
+    read_bytes,
+)
 from icpnp.errors import DatasetError
 
 __all__ = ["SUPPORTED_SUFFIXES", "PointCloud", "read_point_cloud", "write_point_cloud"]
@@ -47,6 +56,8 @@ logger = logging.getLogger(__name__)
 
 SUPPORTED_SUFFIXES = (".pcd", ".ply", ".bin", ".npy")
 """File suffixes :func:`read_point_cloud` and :func:`write_point_cloud` understand."""
+MAX_SCAN_FILE_BYTES = 512 * MiB
+"""Largest scan file read (ASCII text takes about 3 bytes per decoded byte)."""
 
 
 @dataclasses.dataclass
@@ -126,14 +137,15 @@ def read_point_cloud(path: str | os.PathLike[str]) -> PointCloud:
         raise DatasetError(f"{file}: no such file")
     if not file.is_file():
         raise DatasetError(f"{file}: is a directory, not a point cloud file")
-    try:
-        blob = file.read_bytes()
-    except OSError as err:
-        raise DatasetError(f"{file}: cannot read: {err.strerror or err}") from err
+    blob = read_bytes(file, MAX_SCAN_FILE_BYTES, "point cloud file")
     columns = reader(blob, str(file))
+    del blob
     for axis in "xyz":
         if axis not in columns:
-            raise DatasetError(f"{file}: no {axis} field (have: {' '.join(columns) or 'none'})")
+            have = " ".join(columns)[:200] or "none"
+            raise DatasetError(f"{file}: no {axis} field (have: {have})")
+    n = len(columns["x"])
+    charge(n * 24 + sum(c.nbytes for k, c in columns.items() if k not in ("x", "y", "z")), file)
     points = np.column_stack([columns.pop(axis) for axis in "xyz"]).astype(np.float64)
     cloud = PointCloud(points, columns)
     finite: NDArray[np.bool_] = np.asarray(np.isfinite(cloud.points).all(axis=1))
@@ -218,6 +230,7 @@ def _read_bin(blob: bytes, where: str) -> _Columns:
             f"{where}: size {len(blob)} bytes is not a multiple of 16 (KITTI records are "
             "4 float32 x y z intensity)"
         )
+    check_fits(len(blob) // 16, 16, len(blob), "KITTI records", where)
     table = np.frombuffer(blob, "<f4").reshape(-1, 4)
     return {
         name: table[:, i].astype(np.float32) for i, name in enumerate(("x", "y", "z", "intensity"))
@@ -237,12 +250,10 @@ def _encode_bin(cloud: PointCloud, where: str) -> bytes:
 
 
 def _read_npy(blob: bytes, where: str) -> _Columns:
-    try:
-        array = np.load(io.BytesIO(blob), allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-        raise DatasetError(f"{where}: not a readable .npy array: {err}") from err
-    if not isinstance(array, np.ndarray):
-        raise DatasetError(f"{where}: holds an .npz archive, not one .npy array")
+    """A .npy array, its header read first: the shape and dtype it declares must describe
+    exactly the bytes that follow (``np.load`` would allocate what the header says before
+    finding the data short)."""
+    array = _npy_array(blob, where)
     if array.dtype.names is not None:
         table = array.reshape(-1)
         columns: _Columns = {}
@@ -250,6 +261,8 @@ def _read_npy(blob: bytes, where: str) -> _Columns:
             if table.dtype[name].shape or table.dtype[name].kind not in "biuf":
                 logger.debug("%s: skipping non-scalar field %r", where, name)
                 continue
+            if not name or len(name.split()) != 1 or name in columns:
+                raise DatasetError(f"{where}: bad .npy field name {name[:40]!r}")
             columns[name] = np.array(table[name], dtype=table.dtype[name].newbyteorder("="))
         return columns
     if array.ndim != 2 or array.shape[1] < 3 or array.dtype.kind not in "iuf":
@@ -257,8 +270,35 @@ def _read_npy(blob: bytes, where: str) -> _Columns:
             f"{where}: expected a numeric (N, >=3) array or a structured array, got "
             f"{array.dtype} {array.shape}"
         )
+    if array.shape[1] > MAX_FIELDS:
+        raise DatasetError(f"{where}: {array.shape[1]} values a point, more than {MAX_FIELDS}")
     names = ["x", "y", "z", "intensity"] + [f"field{i}" for i in range(4, array.shape[1])]
     return {name: np.array(array[:, i]) for i, name in enumerate(names[: array.shape[1]])}
+
+
+def _npy_array(blob: bytes, where: str) -> NDArray[Any]:
+    """The array of a .npy file as a view of ``blob``, after checking its header."""
+    fh = io.BytesIO(blob)
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as err:
+        raise DatasetError(f"{where}: not a readable .npy array: {str(err)[:160]}") from err
+    if dtype.hasobject:
+        raise DatasetError(f"{where}: .npy array of Python objects (not read: it needs pickle)")
+    count = 1
+    for side in shape:
+        count *= int(side)
+    check_count(count, MAX_SCAN_POINTS * MAX_FIELDS, ".npy element count", where)
+    need = check_fits(count, dtype.itemsize, len(blob) - fh.tell(), ".npy array data", where)
+    flat = np.frombuffer(blob, dtype, count, fh.tell()) if need else np.zeros(0, dtype)
+    order = "F" if fortran else "C"
+    return flat.reshape(shape, order=order)
 
 
 def _encode_npy(cloud: PointCloud) -> bytes:

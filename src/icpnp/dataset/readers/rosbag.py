@@ -422,11 +422,19 @@ def _decode(
         if con.topic == topics.lidar:
             out.clouds.update(dict.fromkeys(slots, decode_point_cloud2(msg, where)))
         elif con.topic == topics.image:
-            image = compressed_to_bgr(msg, where) if _compressed(con) else image_to_bgr(msg, where)
+            image = (
+                compressed_to_bgr(msg, where, camera.size)
+                if _compressed(con)
+                else image_to_bgr(msg, where)
+            )
             _check_size(image.shape, camera, where, "image")
             out.images.update(dict.fromkeys(slots, image))
         else:
-            pixels = compressed_array(msg, where) if _compressed(con) else image_array(msg, where)
+            pixels = (
+                compressed_array(msg, where, camera.size)
+                if _compressed(con)
+                else image_array(msg, where)
+            )
             _check_size(pixels.shape, camera, where, "mask")
             lossy = _compressed(con) and "png" not in str(msg.format).lower()
             masks = masks_from_pixels(pixels, opts.mask_id, where, lossy)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from icpnp.camera import Camera
 from icpnp.dataset.clouds.pointcloud import PointCloud
-from icpnp.dataset.images import mask_from_pixels, to_bgr, to_uint8
+from icpnp.dataset.images import decode_bytes, mask_from_pixels, to_bgr, to_uint8
 from icpnp.dataset.types import SINGLE_OBJECT
 from icpnp.errors import ConfigError, DatasetError
 
@@ -183,21 +183,29 @@ def image_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
     return _to_bgr8(pixels, spec[2], where)
 
 
-def compressed_array(msg: Any, where: str) -> NDArray[Any]:
-    """The decoded pixels of a sensor_msgs/CompressedImage (JPEG, PNG, ...): grey, BGR or BGRA."""
+def compressed_array(msg: Any, where: str, size: tuple[int, int] | None = None) -> NDArray[Any]:
+    """The decoded pixels of a sensor_msgs/CompressedImage (JPEG, PNG, ...): grey, BGR or BGRA.
+
+    ``size`` (width, height), when given, is checked against the encoded header before any
+    pixel is decoded (:func:`icpnp.dataset.images.decode_bytes`).
+    """
     fmt = str(msg.format)
     if "compresseddepth" in fmt.lower():
-        raise DatasetError(f"{where}: compressedDepth images are not supported (format {fmt!r})")
+        raise DatasetError(
+            f"{where}: compressedDepth images are not supported (format {fmt[:40]!r})"
+        )
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
-    pixels = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if len(data) else None
-    if pixels is None:
-        raise DatasetError(f"{where}: cannot decode the compressed image (format {fmt!r})")
-    return np.asarray(pixels)
+    if not len(data):
+        raise DatasetError(f"{where}: cannot decode the compressed image (no data)")
+    return decode_bytes(data.tobytes(), size, where)
 
 
-def compressed_to_bgr(msg: Any, where: str) -> NDArray[np.uint8]:
-    """A sensor_msgs/CompressedImage as an (H, W, 3) uint8 BGR image."""
-    return _to_bgr8(compressed_array(msg, where), None, where)
+def compressed_to_bgr(
+    msg: Any, where: str, size: tuple[int, int] | None = None
+) -> NDArray[np.uint8]:
+    """A sensor_msgs/CompressedImage as an (H, W, 3) uint8 BGR image (``size`` as in
+    :func:`compressed_array`)."""
+    return _to_bgr8(compressed_array(msg, where, size), None, where)
 
 
 # --- masks -----------------------------------------------------------------------------------

@@ -10,8 +10,12 @@ The results folder (``OUTDIR``) holds:
 - ``recording.rrd`` with ``rerun=True`` (the ``[viz]`` extra).
 
 Input errors are raised before anything is written, so a bad invocation never replaces a good
-result. The report is written after the calibration files; a report that fails is logged as an
-error and does not fail the run: the calibration, its verdict and the exit code stay what they
+result; an ``OUTDIR`` that cannot be written, or whose results would replace an input, is refused
+before anything is read. A FAIL result never replaces a PASS or WARN result: it is written to
+``OUTDIR/failed/`` instead (unless ``force``), so both are kept.
+
+The report is written after the calibration files; a report that fails is logged as an error
+and does not fail the run: the calibration, its verdict and the exit code stay what they
 are (nothing of a picture can make an extrinsic worse), and ``extrinsic.yaml``/``report.json``
 are already in place.
 """
@@ -34,9 +38,9 @@ from icpnp.calibrate import calibrate
 from icpnp.config import CalibrationConfig
 from icpnp.dataset import ReadOptions, load_dataset
 from icpnp.dataset.extrinsic import read_extrinsic, write_extrinsic
-from icpnp.dataset.files import atomic_write_text, read_yaml
+from icpnp.dataset.files import atomic_write_text, check_output_folder, read_yaml
 from icpnp.dataset.types import Dataset
-from icpnp.errors import ConfigError
+from icpnp.errors import ConfigError, DatasetError
 from icpnp.result import CalibrationResult
 
 log = logging.getLogger(__name__)
@@ -62,6 +66,28 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+RESULT_NAMES = ("extrinsic.yaml", "report.json", "config.yaml", "report.html", "pictures")
+"""What a run writes in its results folder (and in ``failed/``; ``recording.rrd`` with rerun)."""
+FAILED_FOLDER = "failed"
+"""Subfolder of OUTDIR that takes a FAIL result when OUTDIR holds a PASS or WARN one."""
+
+
+def results_folder(out_dir: str | os.PathLike[str], verdict: str, force: bool = False) -> Path:
+    """Where a result of ``verdict`` goes: ``out_dir``, or ``out_dir/failed`` for a FAIL when
+    ``out_dir/extrinsic.yaml`` holds a PASS or WARN result (and not ``force``)."""
+    out = Path(out_dir)
+    previous = out / "extrinsic.yaml"
+    if verdict != "FAIL" or force or not previous.is_file():
+        return out
+    try:
+        doc = read_yaml(previous)
+    except DatasetError:
+        return out  # an unreadable earlier file is no result to keep
+    status = doc.get("icpnp") if isinstance(doc, dict) else None
+    earlier = status.get("verdict") if isinstance(status, dict) else None
+    return out / FAILED_FOLDER if earlier in ("PASS", "WARN") else out
 
 
 def write_results(
@@ -94,14 +120,22 @@ def run_calibration(
     report: bool = True,
     rerun: bool = False,
     progress: Callable[[str], None] | None = None,
+    force: bool = False,
 ) -> CalibrationResult:
     """Read, calibrate and write (the ``icpnp calibrate`` command).
+
+    ``out_dir`` is checked before anything is read (:func:`check_output_folder`); a FAIL result
+    goes to ``out_dir/failed`` when ``out_dir`` holds a PASS or WARN result, unless ``force``
+    (:func:`results_folder`).
 
     ``progress`` is called with a short text as each stage starts (see :func:`calibrate`).
 
     ``report``: also write ``report.html`` and ``pictures/``; ``rerun``: also write
     ``recording.rrd`` (needs ``pip install "icpnp[viz]"``, checked before anything is read).
     """
+    opts = read_options or ReadOptions()
+    given = (data, init, config_path, opts.camera, opts.masks, opts.boxes)
+    check_output_folder(out_dir, (*RESULT_NAMES, FAILED_FOLDER, "recording.rrd"), given)
     if rerun:
         from icpnp.report import require_rerun
 
@@ -125,10 +159,18 @@ def run_calibration(
         "start": start,
         "frames": [f.stem for f in dataset.frames],
     }
-    write_results(out_dir, result, config, inputs)
+    target = results_folder(out_dir, result.verdict, force)
+    if target != Path(out_dir):
+        log.warning(
+            "%s holds a good result of an earlier run; this FAIL result went to %s (--force "
+            "writes it over the good one)",
+            Path(out_dir) / "extrinsic.yaml",
+            target,
+        )
+    write_results(target, result, config, inputs)
     if report or rerun:
         say("drawing the report")
-    write_report_files(out_dir, dataset, result, config, inputs, report=report, rerun=rerun)
+    write_report_files(target, dataset, result, config, inputs, report=report, rerun=rerun)
     return result
 
 

@@ -21,16 +21,17 @@ from icpnp.cli import (  # noqa: F401  (registers the commands)
     label,
     simulate,
 )
-from icpnp.cli._common import app
+from icpnp.cli._common import app, one_line_errors
 
 
 def main() -> None:
     """Console-script entry point."""
-    try:
-        app()
-    except KeyboardInterrupt:
-        typer.echo("icpnp: interrupted", err=True)
-        sys.exit(130)
+    with one_line_errors():
+        try:
+            app()
+        except KeyboardInterrupt:
+            typer.echo("icpnp: interrupted", err=True)
+            sys.exit(130)
 
 
 __all__ = ["app", "main"]

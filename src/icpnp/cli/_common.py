@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 import re
+import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any, NoReturn, TextIO
 
 import typer
 
@@ -28,8 +31,80 @@ app = typer.Typer(
 
 
 def fail(message: str, code: int = 2) -> NoReturn:
-    typer.echo(f"icpnp: error: {message}", err=True)
+    """Print ``icpnp: error: <message>`` (one line) and exit with ``code``."""
+    line = " ".join(message.split())  # a message is one line, whatever it quotes
+    typer.echo(f"icpnp: error: {line}", err=True)
     raise typer.Exit(code)
+
+
+LOG_FORMAT = "icpnp: %(message)s"
+
+
+class DeferredLog(logging.Handler):
+    """Holds the log records of a command until it ends (see :func:`one_line_errors`)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+        self.setFormatter(logging.Formatter(LOG_FORMAT))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def release(self, show: bool) -> None:
+        """Print the held records on stderr (``show``) or drop them; then pass records through."""
+        held, self.records = self.records, []
+        for record in held if show else ():
+            sys.stderr.write(" ".join(self.format(record).split()) + "\n")
+        sys.stderr.flush()
+
+
+def setup_logging(level: int) -> None:
+    """Log at ``level`` and above, ``icpnp: <message>`` on stderr (or into the
+    :class:`DeferredLog` that :func:`one_line_errors` installed)."""
+    root = logging.getLogger()
+    if not root.handlers:
+        logging.basicConfig(format=LOG_FORMAT)
+    root.setLevel(level)
+
+
+def _warning_to_log(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: TextIO | None = None,
+    line: str | None = None,
+) -> None:
+    # a numpy RuntimeWarning is two lines of source location on stderr: not for the user
+    logging.getLogger("icpnp").debug(
+        "%s: %s (%s:%d)", category.__name__, message, Path(filename).name, lineno
+    )
+
+
+@contextmanager
+def one_line_errors() -> Iterator[None]:
+    """Run a command so that a bad-input error (exit 2) is exactly one line on stderr.
+
+    Log records are held until the command ends: printed when it succeeds or ends with FAIL
+    (exit 1), dropped when it ends with exit 2, whose one line says what to fix (a warning
+    about a skipped frame before "no frame has a mask" would only be a second line). Python
+    warnings (numpy's RuntimeWarnings) go to the DEBUG log.
+    """
+    deferred = DeferredLog()
+    logging.getLogger().addHandler(deferred)
+    saved = warnings.showwarning
+    warnings.showwarning = _warning_to_log
+    code: Any = 0
+    try:
+        yield
+    except SystemExit as err:
+        code = err.code
+        raise
+    finally:
+        warnings.showwarning = saved
+        logging.getLogger().removeHandler(deferred)
+        deferred.release(show=code != 2)
 
 
 def _version(value: bool) -> None:

@@ -25,6 +25,7 @@ from icpnp.cli._common import (
     fail,
     progress_display,
     read_options,
+    setup_logging,
 )
 from icpnp.errors import IcpnpError
 
@@ -96,6 +97,13 @@ def calibrate(
         bool,
         typer.Option("--rerun", help='Also write OUTDIR/recording.rrd (pip install "icpnp[viz]").'),
     ] = False,
+    force: Annotated[
+        bool,
+        typer.Option(
+            "--force",
+            help="Let a FAIL result replace a PASS/WARN result in OUTDIR (else: OUTDIR/failed/).",
+        ),
+    ] = False,
 ) -> None:
     """Calibrate T_cam_lidar (p_cam = T_cam_lidar p_lidar) from object masks and lidar scans.
 
@@ -103,11 +111,9 @@ def calibrate(
     """
     import logging
 
-    from icpnp.pipeline import run_calibration
+    from icpnp.pipeline import results_folder, run_calibration
 
-    logging.basicConfig(
-        level=logging.ERROR if quiet else logging.WARNING, format="icpnp: %(message)s"
-    )
+    setup_logging(logging.ERROR if quiet else logging.WARNING)
     try:
         with progress_display(not (quiet or json_)) as progress:
             result = run_calibration(
@@ -135,17 +141,19 @@ def calibrate(
                 report=not no_report,
                 rerun=rerun,
                 progress=progress,
+                force=force,
             )
     except IcpnpError as err:
         fail(str(err))
+    folder = results_folder(out, result.verdict, force)  # where the run wrote (OUT/failed?)
     if json_:
         typer.echo(
             json.dumps(
-                {"out": str(out), **result.summary(), "T_cam_lidar": result.T_cam_lidar.tolist()}
+                {"out": str(folder), **result.summary(), "T_cam_lidar": result.T_cam_lidar.tolist()}
             )
         )
     elif not quiet:
-        print_result(result, out)
+        print_result(result, folder)
     raise typer.Exit(1 if result.verdict == "FAIL" else 0)
 
 

@@ -24,6 +24,7 @@ from icpnp.cli._common import (
     app,
     fail,
     read_options,
+    setup_logging,
 )
 from icpnp.errors import IcpnpError
 
@@ -68,7 +69,7 @@ def convert(
 
     from icpnp.dataset import load_dataset, write_folder
 
-    logging.basicConfig(level=logging.ERROR if quiet else logging.INFO, format="icpnp: %(message)s")
+    setup_logging(logging.ERROR if quiet else logging.INFO)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         fail(f"{out}: exists and is not an empty folder; choose a new or empty one")
     opts = read_options(

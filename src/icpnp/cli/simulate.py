@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from icpnp.cli._common import app, fail, parse_sets
+from icpnp.cli._common import app, fail, parse_sets, setup_logging
 from icpnp.cli.calibrate import print_metrics, print_result
 from icpnp.errors import IcpnpError
 
@@ -128,7 +128,7 @@ def demo(
     from icpnp.simulate import simulate as run_sim
     from icpnp.simulate.writer import write_simulation
 
-    logging.basicConfig(level=logging.WARNING, format="icpnp: %(message)s")
+    setup_logging(logging.WARNING)
     try:
         sim = run_sim(named_scenario("paper"), seed=seed)
         data = write_simulation(sim, out / "sim")

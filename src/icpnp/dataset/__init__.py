@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from icpnp.dataset.camera_info import read_camera_info
+from icpnp.dataset.limits import dataset_budget
 from icpnp.dataset.masks.sources import apply_mask_sources
 from icpnp.dataset.readers.calibanything import looks_like_calibanything, read_calibanything
 from icpnp.dataset.readers.folder import looks_like_folder_layout, read_folder, write_folder
@@ -112,11 +113,18 @@ def load_dataset(
             The mask sources (``masks``, ``boxes``) apply to every reader's frames
             (:func:`icpnp.dataset.masks.sources.apply_mask_sources`), then ``max_frames``
             keeps evenly spaced frames (readers of long recordings apply it before decoding too).
+
+    Everything decoded (images, masks, scans) counts against one budget,
+    :data:`icpnp.dataset.limits.MAX_DATASET_BYTES`.
+
     Raises:
         DatasetError: unknown format, unrecognised layout, or a bad file (named in the message).
     """
-    p = Path(path)
-    opts = options or ReadOptions()
+    with dataset_budget():
+        return _load(Path(path), format, options or ReadOptions())
+
+
+def _load(p: Path, format: str | None, opts: ReadOptions) -> Dataset:
     if not p.exists():
         raise DatasetError(f"{p}: no such file or folder")
     if format is not None:

@@ -146,3 +146,43 @@ class _BoundedLoader(yaml.SafeLoader):
 
 
 _BoundedLoader.add_constructor("tag:yaml.org,2002:int", _int_constructor)
+
+
+def check_output_folder(
+    out_dir: str | os.PathLike[str],
+    names: Iterable[str],
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
+) -> Path:
+    """Check, without writing anything, that ``out_dir`` can become a results folder.
+
+    Done before any input is read, so that a run that could never write its results fails at
+    once (not after a whole calibration).
+
+    Args:
+        out_dir: the folder to write (it may not exist yet).
+        names: the files and folders that will be written in it.
+        inputs: files and folders the run reads; none of them may be replaced by an output.
+    Raises:
+        DatasetError: ``out_dir`` is a file, lies under a file, is not writable, or an output
+            would replace an input (the path is named).
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: --out must be a folder, and this is an existing file")
+    existing = out
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise DatasetError(f"{out}: cannot create the results folder ({existing} is a file)")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise DatasetError(f"{out}: cannot write the results folder ({existing} is not writable)")
+    taken = {os.path.realpath(out / name): out / name for name in names}
+    for given in inputs:
+        if given is None:
+            continue
+        clash = taken.get(os.path.realpath(given))
+        if clash is not None:
+            raise DatasetError(f"{clash}: --out would replace the input {given} with a result")
+    return out

@@ -99,14 +99,14 @@ def _parse_ascii(
 
 
 def _values_per_record(dtype: np.dtype[Any]) -> int:
-    fields = dtype.fields or {}
+    fields: dict[str, Any] = dict(dtype.fields or {})
     return sum(int(np.prod(fields[n][0].shape, dtype=np.int64)) for n in dtype.names or ()) or 1
 
 
 def _loadtxt_problem(err: ValueError) -> str:
     """numpy's message on one line, long values cut (it quotes the whole offending text)."""
     text = " ".join(str(err).split())
-    text = re.sub(r"'([^']{0,24})[^']*'", lambda m: repr(m.group(1) + "..."), text)
+    text = re.sub(r"'([^']{24})[^']+'", lambda m: repr(m.group(1) + "..."), text)
     text = text.split("; use `usecols`")[0]
     return text if len(text) <= 200 else text[:197] + "..."
 

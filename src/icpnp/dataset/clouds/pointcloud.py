@@ -291,14 +291,15 @@ def _npy_array(blob: bytes, where: str) -> NDArray[Any]:
         raise DatasetError(f"{where}: not a readable .npy array: {str(err)[:160]}") from err
     if dtype.hasobject:
         raise DatasetError(f"{where}: .npy array of Python objects (not read: it needs pickle)")
+    if dtype.itemsize == 0:
+        raise DatasetError(f"{where}: .npy array of a zero-size dtype {dtype}")
     count = 1
     for side in shape:
         count *= int(side)
     check_count(count, MAX_SCAN_POINTS * MAX_FIELDS, ".npy element count", where)
     need = check_fits(count, dtype.itemsize, len(blob) - fh.tell(), ".npy array data", where)
     flat = np.frombuffer(blob, dtype, count, fh.tell()) if need else np.zeros(0, dtype)
-    order = "F" if fortran else "C"
-    return flat.reshape(shape, order=order)
+    return flat.reshape(tuple(shape), order="F" if fortran else "C")
 
 
 def _encode_npy(cloud: PointCloud) -> bytes:

@@ -21,7 +21,6 @@ a torso would be a wrong silhouette.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from icpnp.dataset.files import read_json
+from icpnp.dataset.limits import read_text
 from icpnp.errors import DatasetError
 
 BOX_TOLERANCE_PX = 2.0
@@ -46,6 +47,9 @@ MIN_EXTENT = 0.8
 """A box is tight around its object, so the mask must span at least this fraction of the box's
 width and of its height; a shorter mask means GrabCut took part of the object for background
 (dark trousers before a dark background: the mask would be a torso) and is refused."""
+
+MAX_BOXES = 64
+"""Most boxes one frame may have (each costs a GrabCut: the time stays bounded)."""
 
 KITTI_DONT_CARE = "DontCare"
 """KITTI label type of regions without labels (never turned into masks)."""
@@ -67,9 +71,12 @@ class Box:
 
 
 def _box(values: object, name: str, source: Path, where: str) -> Box:
+    seq = values if isinstance(values, list | tuple) else None
     try:
-        coords = tuple(float(v) for v in values)  # type: ignore[attr-defined]
-    except (TypeError, ValueError) as err:
+        if seq is None or any(isinstance(v, bool) for v in seq):
+            raise TypeError("not a list of numbers")
+        coords = tuple(float(v) for v in seq)
+    except (TypeError, ValueError, OverflowError) as err:
         raise DatasetError(f"{source}: {where}: box_px must be 4 numbers") from err
     if len(coords) != 4 or not np.all(np.isfinite(coords)):
         raise DatasetError(f"{source}: {where}: box_px must be 4 finite numbers, got {values!r}")
@@ -85,6 +92,8 @@ def _box(values: object, name: str, source: Path, where: str) -> Box:
 
 def _add(out: dict[str, list[Box]], stem: str, box: Box, where: str) -> None:
     boxes = out.setdefault(stem, [])
+    if len(boxes) >= MAX_BOXES:
+        raise DatasetError(f"{box.source}: {where}: frame '{stem}' has more than {MAX_BOXES} boxes")
     if any(b.name == box.name for b in boxes):
         raise DatasetError(f"{box.source}: {where}: frame '{stem}' has two boxes named {box.name}")
     boxes.append(box)
@@ -92,12 +101,7 @@ def _add(out: dict[str, list[Box]], stem: str, box: Box, where: str) -> None:
 
 def read_boxes_json(path: Path) -> dict[str, list[Box]]:
     """Boxes of an icpnp JSON box file (see the module docstring), by frame stem."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the box file ({err})") from err
-    except json.JSONDecodeError as err:
-        raise DatasetError(f"{path}: not valid JSON (line {err.lineno}: {err.msg})") from err
+    data = read_json(path)
     if not isinstance(data, dict):
         raise DatasetError(f"{path}: expected an object {{'<stem>': [boxes]}} at the top")
     out: dict[str, list[Box]] = {}
@@ -114,10 +118,7 @@ def read_boxes_json(path: Path) -> dict[str, list[Box]]:
 
 def read_boxes_text(path: Path) -> dict[str, list[Box]]:
     """Boxes of an icpnp text box file (``stem name x_min y_min x_max y_max`` a line)."""
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the box file ({err})") from err
+    text = read_text(path, what="box file")
     out: dict[str, list[Box]] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -134,10 +135,7 @@ def read_boxes_text(path: Path) -> dict[str, list[Box]]:
 
 def read_label_2_file(path: Path) -> list[Box]:
     """The boxes of one KITTI ``label_2`` file (DontCare skipped), named ``<Type>-<k>``."""
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the label file ({err})") from err
+    text = read_text(path, what="label file")
     boxes: list[Box] = []
     counts: dict[str, int] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -153,6 +151,8 @@ def read_label_2_file(path: Path) -> list[Box]:
             continue
         k = counts.get(kind, 0)
         counts[kind] = k + 1
+        if len(boxes) >= MAX_BOXES:
+            raise DatasetError(f"{path}: line {lineno}: more than {MAX_BOXES} labelled objects")
         boxes.append(_box(parts[4:8], f"{kind}-{k}", path, f"line {lineno}"))
     return boxes
 

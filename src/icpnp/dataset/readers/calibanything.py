@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.clouds.pointcloud import read_point_cloud
 from icpnp.dataset.images import IMAGE_SUFFIXES, read_image, read_mask
+from icpnp.dataset.limits import read_text
 from icpnp.dataset.readers.folder import CLOUD_SUFFIXES
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.errors import ConfigError, DatasetError
@@ -57,10 +58,7 @@ def read_calib_txt(
             repeated or has the wrong count of numbers, or T is not rigid.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the calibration file ({err})") from err
+    text = read_text(path, what="calibration file")
     values: dict[str, list[float]] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():

@@ -105,6 +105,8 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
     stems = (
         _own_mask_stems(root, scans, set(entries)) if own else select_frames(sorted(scans), opts)
     )
+    if own:  # the frames max_frames keeps are known: read only those (applying it again keeps all)
+        stems = [stems[i] for i in opts.keep(len(stems))]
     frames, seen = [], set()
     size = (camera.width, camera.height)
     for stem in stems:

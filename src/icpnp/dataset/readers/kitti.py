@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import read_point_cloud
 from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.limits import read_text
 from icpnp.dataset.masks.boxes import read_label_2_file
 from icpnp.dataset.masks.sources import masks_from_boxes, select_frames
 from icpnp.dataset.readers.kitti_calib import object_calibration, raw_calibration, split_projection
@@ -138,10 +139,7 @@ def parse_timestamp_ns(text: str) -> int | None:
 
 def read_timestamps(path: Path) -> list[int]:
     """The timestamps of a KITTI ``timestamps.txt``, nanoseconds, one per frame index."""
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the timestamps ({err})") from err
+    lines = read_text(path, what="timestamps file").splitlines()
     out = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():

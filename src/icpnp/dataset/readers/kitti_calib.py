@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
+from icpnp.dataset.limits import check_image_size, read_text
 from icpnp.errors import ConfigError, DatasetError
 from icpnp.geometry import is_rigid, make_T, orthonormalize_T
 
@@ -50,10 +51,7 @@ def read_calib_file(path: str | os.PathLike[str]) -> dict[str, FloatArray]:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: no such calibration file")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the calibration file ({err})") from err
+    text = read_text(path, what="calibration file")
     out: dict[str, FloatArray] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -113,6 +111,7 @@ def split_projection(
     Raises:
         DatasetError: K is not an intrinsic matrix (the file is named).
     """
+    check_image_size(width, height, path, f"{name} image")
     P = np.asarray(P, dtype=float)[:3, :]
     K = P[:, :3]
     p4 = np.zeros(3) if P.shape[1] == 3 else P[:, 3]
@@ -138,6 +137,8 @@ def raw_calibration(cam_to_cam: Path, velo_to_cam: Path, index: int) -> tuple[Ca
     vc = read_calib_file(velo_to_cam)
     P = get_matrix(cc, f"P_rect_0{index}", (3, 4), cam_to_cam)
     size = get_matrix(cc, f"S_rect_0{index}", (1, 2), cam_to_cam)[0]
+    if not np.all(np.abs(size) < 1e9):
+        raise DatasetError(f"{cam_to_cam}: S_rect_0{index} {size.tolist()} is not an image size")
     width, height = round(size[0]), round(size[1])
     R_rect = rigid(
         get_matrix(cc, "R_rect_00", (3, 3), cam_to_cam), np.zeros(3), "R_rect_00", cam_to_cam
@@ -177,10 +178,7 @@ def object_calibration(path: Path, index: int) -> tuple[FloatArray, FloatArray |
 
 def _object_calib(path: Path) -> dict[str, FloatArray]:
     if path.is_file():
-        try:
-            numbers = path.read_text().split()
-        except (OSError, UnicodeDecodeError) as err:
-            raise DatasetError(f"{path}: cannot read the calibration file ({err})") from err
+        numbers = read_text(path, what="calibration file").split()
         if len(numbers) in (12, 16) and all(_is_number(x) for x in numbers):
             P = np.array([float(x) for x in numbers])
             if len(numbers) == 16 and not np.array_equal(P[12:], [0.0, 0.0, 0.0, 1.0]):

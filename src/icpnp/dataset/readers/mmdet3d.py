@@ -26,6 +26,7 @@ scalars/arrays (no mmdetection3d import, no arbitrary code): only read files you
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import pickle
@@ -41,6 +42,14 @@ from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.limits import (
+    MAX_INFO_BYTES,
+    MAX_SCAN_BYTES,
+    as_float,
+    as_int,
+    charge,
+    read_bytes,
+)
 from icpnp.dataset.masks.sources import select_frames
 from icpnp.dataset.readers.kitti_calib import split_projection
 from icpnp.dataset.types import Dataset, Frame, ReadOptions
@@ -62,31 +71,61 @@ _ALLOWED_GLOBALS = {
 
 DEFAULT_CAMERAS = ("CAM_FRONT", "CAM2")
 """Cameras chosen, in this order, when ``kitti_camera`` is left at its default."""
+MAX_SECONDS = 1e11
+"""Largest timestamp accepted, seconds since the epoch (year 5138)."""
 FIELD_NAMES = ("intensity", "ring")
 """Names of the scan's values after x y z (further ones are ``value<k>``)."""
+
+
+MAX_POINT_VALUES = 64
+"""Most float32 values a point of an info file's scan may have (``num_pts_feats``)."""
+
+
+def _checked_dtype(*args: Any) -> np.dtype[Any]:
+    dtype = np.dtype(*args)
+    if dtype.hasobject:
+        raise pickle.UnpicklingError("refusing a numpy array of Python objects")
+    return dtype
+
+
+def _checked_reconstruct(cls: Any, shape: Any, dtype: Any) -> Any:
+    """numpy's ``_reconstruct``, which allocates ``shape`` at once: refused beyond the file's
+    own size (numpy writes ``(0,)`` here and the data after) and for object arrays."""
+    from numpy._core.multiarray import _reconstruct
+
+    count = 1
+    for side in shape if isinstance(shape, tuple) else (shape,):
+        count *= int(side)
+    if not 0 <= count <= MAX_INFO_BYTES or _checked_dtype(dtype).itemsize * count > MAX_INFO_BYTES:
+        raise pickle.UnpicklingError(f"refusing an array of shape {str(shape)[:40]}")
+    return _reconstruct(cls, shape, dtype)
 
 
 class _InfoUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
         if (module, name) not in _ALLOWED_GLOBALS:
             raise pickle.UnpicklingError(f"refusing to load {module}.{name}")
+        if name == "dtype":
+            return _checked_dtype
+        if name == "_reconstruct":
+            return _checked_reconstruct
         return super().find_class(module, name)
 
 
 def load_info(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Unpickle an mmdetection3d info file (restricted: containers and numpy values only).
+    """Unpickle an mmdetection3d info file (restricted: containers and numpy values only; at
+    most :data:`~icpnp.dataset.limits.MAX_INFO_BYTES`, read into memory first so that no
+    opcode can ask the file for more than it holds).
 
     Raises:
         DatasetError: missing, corrupt, referencing other classes, or without ``data_list``.
     """
     p = Path(path)
+    blob = read_bytes(p, MAX_INFO_BYTES, "info file")
     try:
-        with p.open("rb") as fh:
-            info = _InfoUnpickler(fh).load()
-    except FileNotFoundError as err:
-        raise DatasetError(f"{p}: no such file") from err
+        info = _InfoUnpickler(io.BytesIO(blob)).load()
     except Exception as err:  # a corrupt pickle raises assorted errors; no code of it runs
-        why = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        why = str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__
         raise DatasetError(f"{p}: not a readable mmdetection3d info file ({why})") from err
     if not isinstance(info, dict) or not isinstance(info.get("data_list"), list):
         raise DatasetError(f"{p}: not an mmdetection3d info file (no 'data_list' list)")
@@ -112,21 +151,22 @@ def looks_like_mmdet3d(path: Path) -> bool:
 def read_float_records(path: Path, n_values: int) -> PointCloud:
     """A scan of float32 records (x y z and ``n_values - 3`` more), as KITTI's and nuScenes'
     ``.bin`` files; integral ``ring`` values become uint16."""
-    try:
-        blob = path.read_bytes()
-    except OSError as err:
-        raise DatasetError(f"{path}: cannot read the scan ({err.strerror or err})") from err
-    if n_values < 3 or len(blob) % (4 * n_values):
+    if not 3 <= n_values <= MAX_POINT_VALUES:
+        raise DatasetError(f"{path}: {n_values} values a point is outside 3..{MAX_POINT_VALUES}")
+    blob = read_bytes(path, MAX_SCAN_BYTES, "scan")
+    if len(blob) % (4 * n_values):
         raise DatasetError(
             f"{path}: size {len(blob)} bytes is not a whole number of {n_values} float32 values"
         )
+    charge(len(blob) // (4 * n_values) * 24 + len(blob), path)
     table = np.frombuffer(blob, "<f4").reshape(-1, n_values)
     table = table[np.isfinite(table[:, :3]).all(axis=1)]
     fields: dict[str, NDArray[Any]] = {}
     for k in range(3, n_values):
         name = FIELD_NAMES[k - 3] if k - 3 < len(FIELD_NAMES) else f"value{k}"
         col = table[:, k].copy()
-        if name == "ring" and np.all(col == np.round(col)) and col.min(initial=0) >= 0:
+        exact = np.isfinite(col).all() and np.all(col == np.round(col))
+        if name == "ring" and exact and col.min(initial=0) >= 0 and col.max(initial=0) < 65536:
             fields[name] = col.astype(np.uint16)
         else:
             fields[name] = col
@@ -140,12 +180,20 @@ def seconds_to_ns(seconds: object) -> int:
 
 
 def _file(pkl: Path, relative: object, what: str) -> Path:
-    if not isinstance(relative, str) or not relative:
+    """A file an info file names, looked up in its folder: as given when that stays inside the
+    folder (no absolute path elsewhere, no ``..`` out of it), else by its file name."""
+    if not isinstance(relative, str) or not relative or "\x00" in relative:
         raise DatasetError(f"{pkl}: sample has no {what} path")
-    for p in (pkl.parent / relative, pkl.parent / Path(relative).name):
+    root = pkl.parent
+    candidates = [root / Path(relative).name]
+    joined = Path(os.path.normpath(root / relative))
+    if joined.is_relative_to(Path(os.path.normpath(root))):
+        candidates.insert(0, joined)
+    for p in candidates:
         if p.is_file():
             return p
-    raise DatasetError(f"{pkl}: {what} {relative} is not beside the info file ({pkl.parent})")
+    shown = relative if len(relative) <= 80 else relative[:77] + "..."
+    raise DatasetError(f"{pkl}: {what} {shown} is not beside the info file (in {root})")
 
 
 def _matrix(pkl: Path, value: object, what: str) -> NDArray[np.float64]:
@@ -187,12 +235,12 @@ def _sample_calibration(
 def _seconds_ns(pkl: Path, value: object, what: str) -> int:
     """A timestamp of the info file (float seconds) as nanoseconds."""
     try:
-        seconds = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as err:
-        raise DatasetError(f"{pkl}: {what} is not a number of seconds: {value!r}") from err
-    if not np.isfinite(seconds):
-        raise DatasetError(f"{pkl}: {what} is not finite: {value!r}")
-    return seconds_to_ns(seconds)
+        return seconds_to_ns(as_float(value, what, pkl, MAX_SECONDS))
+    except DatasetError as err:
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+        raise DatasetError(
+            f"{pkl}: {what} is not a number of seconds within ±{MAX_SECONDS:g}: {shown}"
+        ) from err
 
 
 def _frame(pkl: Path, sample: dict[str, Any], cam_name: str, image_path: Path) -> Frame:
@@ -201,10 +249,7 @@ def _frame(pkl: Path, sample: dict[str, Any], cam_name: str, image_path: Path) -
     if not isinstance(lidar, dict):
         raise DatasetError(f"{pkl}: sample has no lidar_points")
     scan_path = _file(pkl, lidar.get("lidar_path"), "lidar_path")
-    try:
-        n_values = int(lidar.get("num_pts_feats", 4))
-    except (TypeError, ValueError) as err:
-        raise DatasetError(f"{pkl}: num_pts_feats is not a number") from err
+    n_values = as_int(lidar.get("num_pts_feats", 4), "num_pts_feats", pkl, 3, MAX_POINT_VALUES)
     cloud = read_float_records(scan_path, n_values)
     if len(cloud) == 0:
         raise DatasetError(f"{scan_path}: the scan has no valid point")

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.files import read_yaml
 from icpnp.dataset.masks.sources import check_ids_seen, check_mask_ids
 from icpnp.dataset.readers.rosmsg import (
     camera_from_info,
@@ -134,6 +135,9 @@ def read_rosbag(path: str | os.PathLike[str], options: ReadOptions | None = None
     if opts.mask_id is not None:
         check_mask_ids(opts.mask_id)
     reader_cls, typestore, errors = _library(bag)
+    if bag.is_dir() and (bag / "metadata.yaml").is_file():
+        # rosbags parses it with a recursive YAML composer: bound it first
+        read_yaml(bag / "metadata.yaml")
     try:
         with reader_cls([bag], default_typestore=typestore) as reader:
             topics = _choose_topics(reader, opts, bag)

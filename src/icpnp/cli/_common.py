@@ -51,7 +51,7 @@ class DeferredLog(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         self.records.append(record)
 
-    def release(self, show: bool) -> None:
+    def finish(self, show: bool) -> None:
         """Print the held records on stderr (``show``) or drop them; then pass records through."""
         held, self.records = self.records, []
         for record in held if show else ():
@@ -104,7 +104,7 @@ def one_line_errors() -> Iterator[None]:
     finally:
         warnings.showwarning = saved
         logging.getLogger().removeHandler(deferred)
-        deferred.release(show=code != 2)
+        deferred.finish(show=code != 2)
 
 
 def _version(value: bool) -> None:

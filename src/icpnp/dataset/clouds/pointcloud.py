@@ -29,6 +29,7 @@ import os
 import secrets
 from collections.abc import Callable
 from pathlib import Path
+from tokenize import TokenError
 from typing import Any
 
 import numpy as np
@@ -287,7 +288,7 @@ def _npy_array(blob: bytes, where: str) -> NDArray[Any]:
             shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
         else:
             raise ValueError(f"unsupported .npy version {version}")
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as err:
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError, TokenError) as err:
         raise DatasetError(f"{where}: not a readable .npy array: {str(err)[:160]}") from err
     if dtype.hasobject:
         raise DatasetError(f"{where}: .npy array of Python objects (not read: it needs pickle)")

@@ -46,6 +46,7 @@ from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.files import read_yaml
 from icpnp.dataset.masks.sources import check_ids_seen, check_mask_ids
+from icpnp.dataset.readers.bagcheck import check_bag
 from icpnp.dataset.readers.rosmsg import (
     camera_from_info,
     compressed_array,
@@ -138,6 +139,7 @@ def read_rosbag(path: str | os.PathLike[str], options: ReadOptions | None = None
     if bag.is_dir() and (bag / "metadata.yaml").is_file():
         # rosbags parses it with a recursive YAML composer: bound it first
         read_yaml(bag / "metadata.yaml")
+    check_bag(bag)  # record lengths and chunk sizes against the file, before rosbags trusts them
     try:
         with reader_cls([bag], default_typestore=typestore) as reader:
             topics = _choose_topics(reader, opts, bag)

@@ -43,3 +43,20 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip("../shared/data is not present")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def hostile_seeds(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Small valid datasets of every input kind (tests/hostile.py), written once a session."""
+    import hostile
+
+    return hostile.make_seeds(tmp_path_factory.mktemp("hostile-seeds"))
+
+
+@pytest.fixture(scope="session")
+def cli_server(tmp_path_factory: pytest.TempPathFactory):
+    """A fork server running ``icpnp`` under resource limits (tests/hostile.py)."""
+    import hostile
+
+    with hostile.CliServer(tmp_path_factory.mktemp("cli-server")) as server:
+        yield server

@@ -575,7 +575,11 @@ def _mutate_png(data: bytes, p: Picker) -> bytes:
     if op == 1:  # another size or format, made by OpenCV
         shape = p.choice([(48, 64), (480, 640), (479, 640), (1, 1), (480, 640, 3), (480, 640, 4)])
         img = np.full(shape, p.choice([0, 1, 255]), np.uint8)
-        ext = p.choice([".png", ".bmp", ".tiff", ".jpg", ".pgm", ".webp"])
+        ext = p.choice([".png", ".bmp", ".tiff", ".jpg", "pgm-bomb", "gif"])
+        if ext == "pgm-bomb":  # a format without a header we read: must be refused, not decoded
+            return b"P5\n30000 30000\n255\n" + bytes(64)
+        if ext == "gif":
+            return b"GIF89a" + struct.pack("<HH", 30000, 30000) + bytes(64)
         ok, buf = cv2.imencode(ext, img)
         return bytes(buf.tobytes()) if ok else b""
     if op == 2:  # a bad CRC in a chunk, or an IDAT cut
@@ -666,9 +670,14 @@ class Case:
     label: str  # the target label, or "out:<variant>"
     content: bytes | None  # the mutated file's bytes (None: the seed unchanged)
     out: str = "out"  # --out, relative to the case folder
+    files: dict[str, bytes] = dataclasses.field(default_factory=dict)  # more files to write
+    args: list[str] | None = None  # instead of the seed's (before --out and CASE_ARGS)
+    names: str | None = None  # what the error line must name (default: the target)
 
     @property
     def target(self) -> str:
+        if self.names is not None:
+            return self.names
         return self.seed.targets[self.label][0] if self.label in self.seed.targets else ""
 
 
@@ -720,7 +729,10 @@ def run_case(server: CliServer, case: Case, work: Path) -> Result:
     shutil.rmtree(work, ignore_errors=True)
     shutil.copytree(case.seed.root, work, symlinks=True)
     if case.content is not None:
-        (work / case.target).write_bytes(case.content)
+        (work / case.seed.targets[case.label][0]).write_bytes(case.content)
+    for rel, blob in case.files.items():
+        (work / rel).parent.mkdir(parents=True, exist_ok=True)
+        (work / rel).write_bytes(blob)
     (work / "afile.txt").write_text("not a folder\n")
     out = work / case.out
     if case.label.startswith("out:"):
@@ -730,7 +742,7 @@ def run_case(server: CliServer, case: Case, work: Path) -> Result:
         write_good_result(out)
     before_out = _digest(good) if good.exists() else {}
     before_in = {k: v for k, v in _digest(work).items() if not k.startswith(case.out + "/")}
-    args = ["calibrate", *case.seed.args, "--out", case.out, *CASE_ARGS]
+    args = ["calibrate", *(case.args or case.seed.args), "--out", case.out, *CASE_ARGS]
     outcome = server.run(args, work)
     problems = violations(case, outcome, work, before_in, before_out, good)
     size = sum(p.stat().st_size for p in work.rglob("*") if p.is_file())
@@ -799,6 +811,9 @@ def _names_the_file(line: str, case: Case, work: Path) -> bool:
         return case.out in line or str(work / case.out) in line
     target = case.target
     names = {target, Path(target).name, str(work / target)}
+    dataset = (case.args or case.seed.args)[0]
+    if target.startswith(dataset + "/") and case.label in ("scan", "mask", "image", "info"):
+        names.add(f"icpnp: error: {dataset}: ")  # the calibration found nothing in the data
     stem = Path(target).name.split(".")[0]
     if stem.isdigit() or case.label in ("scan", "mask", "image"):
         names.add(f"'{stem}'")  # a frame named in a calibration error

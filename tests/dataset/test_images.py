@@ -1,4 +1,4 @@
-"""The one image and mask reader (icpnp.dataset.images): header sizes, lossy masks, 16-bit images."""
+"""The one image and mask reader (icpnp.dataset.images): header sizes, lossy masks, 16-bit."""
 
 from __future__ import annotations
 

@@ -27,7 +27,7 @@ from icpnp.cli._common import (
     read_options,
     setup_logging,
 )
-from icpnp.errors import IcpnpError
+from icpnp.errors import CalibrationError, IcpnpError
 
 
 @app.command()
@@ -143,6 +143,9 @@ def calibrate(
                 progress=progress,
                 force=force,
             )
+    except CalibrationError as err:  # about the data as a whole: name the dataset
+        text = str(err)
+        fail(text if text.startswith(str(data)) else f"{data}: {text}")
     except IcpnpError as err:
         fail(str(err))
     folder = results_folder(out, result.verdict, force)  # where the run wrote (OUT/failed?)

@@ -56,12 +56,13 @@ def _read(fh: BinaryIO, n: int, where: Path, what: str) -> bytes:
     return data
 
 
-def _length(fh: BinaryIO, fmt: str, end: int, where: Path, what: str) -> int:
+def _length(fh: BinaryIO, fmt: str, end: int, where: Path, what: str, at: int) -> int:
+    """A length field; what it declares must fit in the ``end - here`` bytes that follow."""
     (n,) = struct.unpack(fmt, _read(fh, struct.calcsize(fmt), where, what))
     left = end - fh.tell()
     if n > left:
         raise DatasetError(
-            f"{where}: {what} at byte {fh.tell()} declares {n:,} bytes but {left:,} follow "
+            f"{where}: {what} at byte {at} declares {n:,} bytes but {left:,} follow "
             "(truncated or corrupt bag)"
         )
     return int(n)
@@ -71,16 +72,17 @@ def _check_ros1(fh: BinaryIO, size: int, where: Path) -> None:
     if fh.read(len(ROS1_MAGIC)) != ROS1_MAGIC:
         return  # not a ROS1 v2.0 bag: rosbags says so in its own words
     while fh.tell() < size:
-        header_len = _length(fh, "<I", size, where, "record header")
+        at = fh.tell()
+        header_len = _length(fh, "<I", size, where, "record header", at)
         if header_len > MAX_HEADER_BYTES:
             raise DatasetError(f"{where}: record header of {header_len:,} bytes")
         fields = _ros1_fields(_read(fh, header_len, where, "record header"))
-        data_len = _length(fh, "<I", size, where, "record data")
+        data_len = _length(fh, "<I", size, where, "record data", at)
         if fields.get("op") == bytes([_ROS1_CHUNK]):
             declared = struct.unpack("<I", fields.get("size", b"\0\0\0\0")[:4].ljust(4, b"\0"))[0]
             compression = fields.get("compression", b"none").decode("ascii", "replace")
             data = _read(fh, data_len, where, "chunk")
-            _check_chunk(data, compression, declared, where, fh.tell() - data_len)
+            _check_chunk(data, compression, declared, where, at)
         else:
             fh.seek(data_len, 1)
 
@@ -100,12 +102,13 @@ def _check_mcap(fh: BinaryIO, size: int, where: Path) -> None:
     if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         return
     while fh.tell() + 9 <= size:
+        at = fh.tell()
         opcode = _read(fh, 1, where, "record")[0]
-        length = _length(fh, "<Q", size, where, "record")
+        length = _length(fh, "<Q", size, where, "record", at)
         start = fh.tell()
         if opcode == _MCAP_CHUNK:
             body = _read(fh, length, where, "chunk")
-            _check_mcap_chunk(body, where, start)
+            _check_mcap_chunk(body, where, at)
         else:
             fh.seek(start + length)
         if opcode == _MCAP_FOOTER:

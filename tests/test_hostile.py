@@ -262,7 +262,7 @@ def test_camera_option_errors_name_that_file(cli_server, hostile_seeds, tmp_path
     assert "big.yaml" in r.outcome.stderr and "data/camera.yaml" not in r.outcome.stderr
 
 
-@pytest.mark.parametrize("path", ["/etc/passwd", "../../../../../etc/passwd"])
+@pytest.mark.parametrize("path", ["/etc/passwd", "../../../../../etc/passwd", "a" * 5000])
 def test_mmdet3d_paths_stay_in_the_dataset_folder(cli_server, hostile_seeds, tmp_path, path):
     seed = hostile_seeds["mmdet3d"]
     info = pickle.loads((seed.root / "data/infos.pkl").read_bytes())

@@ -190,8 +190,11 @@ def _file(pkl: Path, relative: object, what: str) -> Path:
     if joined.is_relative_to(Path(os.path.normpath(root))):
         candidates.insert(0, joined)
     for p in candidates:
-        if p.is_file():
-            return p
+        try:
+            if p.is_file():
+                return p
+        except OSError:  # a name too long for the file system is no file of the dataset
+            continue
     shown = relative if len(relative) <= 80 else relative[:77] + "..."
     raise DatasetError(f"{pkl}: {what} {shown} is not beside the info file (in {root})")
 

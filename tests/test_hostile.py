@@ -295,7 +295,8 @@ def test_mcap_record_longer_than_the_file(cli_server, hostile_seeds, tmp_path):
     blob = bytearray((seed.root / seed.targets["bag"][0]).read_bytes())
     blob[9:17] = struct.pack("<Q", 2**62)  # the first record's length
     case = hostile.Case(seed, "bag", bytes(blob))
-    _run(cli_server, case, tmp_path, match=r"\.mcap: record at byte 8 declares")
+    match = r"\.mcap: not a readable ROS bag \(record at byte 8 declares"
+    _run(cli_server, case, tmp_path, match=match)
 
 
 def test_ros1_chunk_that_expands_past_its_declared_size(tmp_path):
@@ -310,7 +311,8 @@ def test_ros1_chunk_that_expands_past_its_declared_size(tmp_path):
     record = struct.pack("<I", len(header)) + header + struct.pack("<I", len(data)) + data
     bag = tmp_path / "bomb.bag"
     bag.write_bytes(b"#ROSBAG V2.0\n" + record)
-    with pytest.raises(DatasetError, match=r"bomb\.bag: chunk at byte \d+ holds 101\+ bytes"):
+    match = r"bomb\.bag: not a readable ROS bag \(chunk at byte \d+ holds 101\+ bytes"
+    with pytest.raises(DatasetError, match=match):
         check_bag(bag)
 
 

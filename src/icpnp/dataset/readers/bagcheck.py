@@ -49,10 +49,14 @@ def check_bag(path: Path) -> None:
             raise DatasetError(f"{f}: cannot read ({err.strerror or err})") from err
 
 
+def _bad(where: Path, problem: str) -> DatasetError:
+    return DatasetError(f"{where}: not a readable ROS bag ({problem})")
+
+
 def _read(fh: BinaryIO, n: int, where: Path, what: str) -> bytes:
     data = fh.read(n)
     if len(data) != n:
-        raise DatasetError(f"{where}: {what} at byte {fh.tell() - len(data)} is cut off")
+        raise _bad(where, f"{what} at byte {fh.tell() - len(data)} is cut off")
     return data
 
 
@@ -61,10 +65,7 @@ def _length(fh: BinaryIO, fmt: str, end: int, where: Path, what: str, at: int) -
     (n,) = struct.unpack(fmt, _read(fh, struct.calcsize(fmt), where, what))
     left = end - fh.tell()
     if n > left:
-        raise DatasetError(
-            f"{where}: {what} at byte {at} declares {n:,} bytes but {left:,} follow "
-            "(truncated or corrupt bag)"
-        )
+        raise _bad(where, f"{what} at byte {at} declares {n:,} bytes but {left:,} follow")
     return int(n)
 
 
@@ -75,7 +76,7 @@ def _check_ros1(fh: BinaryIO, size: int, where: Path) -> None:
         at = fh.tell()
         header_len = _length(fh, "<I", size, where, "record header", at)
         if header_len > MAX_HEADER_BYTES:
-            raise DatasetError(f"{where}: record header of {header_len:,} bytes")
+            raise _bad(where, f"record header of {header_len:,} bytes")
         fields = _ros1_fields(_read(fh, header_len, where, "record header"))
         data_len = _length(fh, "<I", size, where, "record data", at)
         if fields.get("op") == bytes([_ROS1_CHUNK]):
@@ -122,30 +123,26 @@ def _check_mcap_chunk(body: bytes, where: Path, at: int) -> None:
         compression = body[32 : 32 + n].decode("ascii", "replace")
         (records,) = struct.unpack_from("<Q", body, 32 + n)
     except struct.error as err:
-        raise DatasetError(f"{where}: chunk at byte {at} is cut off") from err
+        raise _bad(where, f"chunk at byte {at} is cut off") from err
     data = body[40 + n : 40 + n + records]
     if len(data) != records:
-        raise DatasetError(f"{where}: chunk at byte {at} declares {records:,} bytes of records")
+        raise _bad(where, f"chunk at byte {at} declares {records:,} bytes of records")
     _check_chunk(data, compression or "none", declared, where, at)
 
 
 def _check_chunk(data: bytes, compression: str, declared: int, where: Path, at: int) -> None:
     """A chunk must expand to exactly ``declared`` bytes, at most MAX_CHUNK_BYTES."""
     if declared > MAX_CHUNK_BYTES:
-        raise DatasetError(
-            f"{where}: chunk at byte {at} declares {declared:,} bytes, more than "
-            f"{MAX_CHUNK_BYTES // MiB} MiB"
-        )
+        limit = MAX_CHUNK_BYTES // MiB
+        raise _bad(where, f"chunk at byte {at} declares {declared:,} bytes, more than {limit} MiB")
     got = (
         len(data)
         if compression == "none"
         else _bounded_size(data, compression, declared + 1, where, at)
     )
     if got >= 0 and got != declared:
-        raise DatasetError(
-            f"{where}: chunk at byte {at} holds {got:,}{'+' if got > declared else ''} bytes, "
-            f"not the {declared:,} it declares (corrupt bag)"
-        )
+        more = "+" if got > declared else ""
+        raise _bad(where, f"chunk at byte {at} holds {got:,}{more} bytes, not {declared:,}")
 
 
 def _bounded_size(data: bytes, compression: str, limit: int, where: Path, at: int) -> int:
@@ -172,4 +169,4 @@ def _bounded_size(data: bytes, compression: str, limit: int, where: Path, at: in
     except ImportError:
         return -1
     except Exception as err:  # each decompressor has its own error types for corrupt data
-        raise DatasetError(f"{where}: chunk at byte {at}: corrupt {compression} data") from err
+        raise _bad(where, f"chunk at byte {at}: corrupt {compression} data") from err

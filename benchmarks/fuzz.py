@@ -62,7 +62,7 @@ def _worker(
                 "input_mb": r.input_bytes / 2**20,
                 "problems": r.problems,
                 "stderr": r.outcome.stderr[-2000:],
-                "content": case.content,
+                "content": case.content if r.problems else None,  # kept to reproduce
                 "path": case.target,
             }
             with lock:

@@ -52,7 +52,7 @@ class DeferredLog(logging.Handler):
         self.records.append(record)
 
     def finish(self, show: bool) -> None:
-        """Print the held records on stderr (``show``) or drop them; then pass records through."""
+        """Print the held records on stderr, one line each (``show``), or drop them."""
         held, self.records = self.records, []
         for record in held if show else ():
             sys.stderr.write(" ".join(self.format(record).split()) + "\n")

@@ -49,9 +49,11 @@ def _png(width: int, height: int, rows: bytes | None = None) -> bytes:
 
 def _zero_rows(width: int, height: int) -> bytes:
     """zlib stream of ``height`` filter-0 rows of ``width`` zero pixels, made row by row."""
-    z = zlib.compressobj(9)
-    row = b"\0" * (width + 1)
-    return b"".join(z.compress(row) for _ in range(height)) + z.flush()
+    z = zlib.compressobj(6)
+    block = b"\0" * (width + 1) * 1000
+    chunks = [z.compress(block) for _ in range(height // 1000)]
+    chunks.append(z.compress(b"\0" * (width + 1) * (height % 1000)))
+    return b"".join(chunks) + z.flush()
 
 
 # --- 1. tracebacks ----------------------------------------------------------------------------

@@ -118,7 +118,9 @@ def read_json(path: str | os.PathLike[str]) -> Any:
         return json.loads(text)
     except RecursionError as err:  # the C decoder unwinds cleanly at the recursion limit
         raise DatasetError(f"{path}: JSON nested too deep") from err
-    except ValueError as err:  # JSONDecodeError, or an integer of more than 4300 digits
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path}: not valid JSON (line {err.lineno}: {err.msg})") from err
+    except ValueError as err:  # an integer of more than 4300 digits
         raise DatasetError(f"{path}: not valid JSON ({_first_line(err)})") from err
 
 

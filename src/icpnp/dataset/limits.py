@@ -101,7 +101,9 @@ def read_text(path: Path, max_bytes: int = MAX_TEXT_BYTES, what: str = "file") -
     try:
         return blob.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise DatasetError(f"{path}: {what} is not UTF-8 text (byte {err.start})") from err
+        raise DatasetError(
+            f"{path}: cannot read the {what} (not UTF-8 at byte {err.start})"
+        ) from err
 
 
 def check_count(value: int, cap: int, what: str, where: object) -> int:

@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/fuzz.py [--cases 5000] [--workers 2] [--seed 0] [--out bench_out/fuzz]
+    python benchmarks/fuzz.py --only 112,3336          # re-run saved findings
 
 Each case is one structured mutation of one file of a small valid dataset of some input kind
 (tests/hostile.py: PCD ascii/binary/binary_compressed, PLY, KITTI .bin, .npy, camera.yaml,
@@ -89,13 +90,15 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2, help="parallel fork servers")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("bench_out/fuzz"), help="findings folder")
+    ap.add_argument("--only", type=str, default="", help="re-run these case numbers: 112,3336")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="icpnp-fuzz-") as tmp:
         scratch = Path(tmp)
         t0 = time.perf_counter()
         seeds = hostile.make_seeds(scratch / "seeds")
         print(f"seeds: {', '.join(seeds)} ({time.perf_counter() - t0:.1f} s)", flush=True)
-        queue = collections.deque(range(args.cases))
+        only = [int(k) for k in args.only.split(",") if k.strip()]
+        queue = collections.deque(only or range(args.cases))
         results: list[dict[str, object]] = []
         lock = threading.Lock()
         t0 = time.perf_counter()

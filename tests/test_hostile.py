@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import bz2
 import pickle
+import random
 import re
 import struct
 import zlib
@@ -341,3 +342,17 @@ def test_yaml_bounds_keep_ordinary_files_readable(tmp_path, text, match):
     else:
         with pytest.raises(DatasetError, match=match):
             read_yaml(path)
+
+
+FUZZ_FINDINGS = [54, 112, 275, 290, 639, 1475, 2218, 2675, 3128, 3190, 3336, 3647, 4279, 4361]
+"""Cases of ``benchmarks/fuzz.py --seed 0`` that broke the contract once: MCAP summaries and
+ROS2 metadata of the wrong types (rosbags tracebacks), a pickle BYTES8 longer than the file
+(MemoryError and an unraisable SystemError line), a KITTI image whose size puts the label boxes
+outside it (the error named the label file only)."""
+
+
+@pytest.mark.parametrize("k", FUZZ_FINDINGS)
+def test_fuzz_findings_stay_fixed(cli_server, hostile_seeds, tmp_path, k):
+    case = hostile.draw_case(hostile_seeds, hostile.Picker.from_random(random.Random(f"0:{k}")))
+    r = hostile.run_case(cli_server, case, tmp_path / "case")
+    assert not r.problems, (case.seed.name, case.label, r.problems, r.outcome.stderr[-600:])

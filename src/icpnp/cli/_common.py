@@ -82,6 +82,14 @@ def _warning_to_log(
     )
 
 
+def _unraisable_to_log(unraisable: Any) -> None:
+    # CPython prints these (an exception in a destructor, e.g. after a failed allocation in
+    # pickle) on stderr as a second line: to the DEBUG log instead
+    logging.getLogger("icpnp").debug(
+        "unraisable %s: %s", type(unraisable.exc_value).__name__, unraisable.exc_value
+    )
+
+
 @contextmanager
 def one_line_errors() -> Iterator[None]:
     """Run a command so that a bad-input error (exit 2) is exactly one line on stderr.
@@ -89,12 +97,13 @@ def one_line_errors() -> Iterator[None]:
     Log records are held until the command ends: printed when it succeeds or ends with FAIL
     (exit 1), dropped when it ends with exit 2, whose one line says what to fix (a warning
     about a skipped frame before "no frame has a mask" would only be a second line). Python
-    warnings (numpy's RuntimeWarnings) go to the DEBUG log.
+    warnings (numpy's RuntimeWarnings) and unraisable exceptions go to the DEBUG log.
     """
     deferred = DeferredLog()
     logging.getLogger().addHandler(deferred)
-    saved = warnings.showwarning
+    saved, saved_hook = warnings.showwarning, sys.unraisablehook
     warnings.showwarning = _warning_to_log
+    sys.unraisablehook = _unraisable_to_log
     code: Any = 0
     try:
         yield
@@ -102,7 +111,7 @@ def one_line_errors() -> Iterator[None]:
         code = err.code
         raise
     finally:
-        warnings.showwarning = saved
+        warnings.showwarning, sys.unraisablehook = saved, saved_hook
         logging.getLogger().removeHandler(deferred)
         deferred.finish(show=code != 2)
 

@@ -211,7 +211,11 @@ def masks_from_boxes(
     sources: Sources = {}
     skipped: list[str] = []
     for box in boxes:
-        mask, why = box_mask(frame.image, box)
+        try:
+            mask, why = box_mask(frame.image, box)
+        except DatasetError as err:  # a box outside the image: the image may be the wrong one
+            image = frame.sources.get("image")
+            raise DatasetError(f"{err} ({image})" if image else str(err)) from err
         if mask is None:
             skipped.append(f"{frame.stem}/{box.name}: {why}")
             continue

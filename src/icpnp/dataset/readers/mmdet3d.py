@@ -30,6 +30,7 @@ import io
 import logging
 import os
 import pickle
+import pickletools
 import re
 from decimal import Decimal
 from pathlib import Path
@@ -123,6 +124,10 @@ def load_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
     blob = read_bytes(p, MAX_INFO_BYTES, "info file")
     try:
+        # every length an opcode states must fit in the file, checked by walking the opcodes
+        # first: the C unpickler would allocate a BYTES8 of 2**60 before reading it
+        for _ in pickletools.genops(blob):
+            pass
         info = _InfoUnpickler(io.BytesIO(blob)).load()
     except Exception as err:  # a corrupt pickle raises assorted errors; no code of it runs
         why = str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__

@@ -183,6 +183,14 @@ def _library(bag: Path) -> tuple[Any, Any, tuple[type[BaseException], ...]]:
         sqlite3.Error,
         struct.error,
         UnicodeDecodeError,  # a corrupt topic or type name
+        # rosbags trusts what a bag's metadata and summary say: wrong types there surface as
+        # these, and an offset into garbage as a length no allocation can satisfy
+        TypeError,
+        ValueError,
+        KeyError,
+        IndexError,
+        AttributeError,
+        MemoryError,
     )
     try:  # rosbags >= 0.11 reads sqlite3 bags with apsw, whose errors are not sqlite3's
         import apsw

@@ -85,8 +85,9 @@ def _size(doc: dict[str, Any], keys: tuple[str, str], path: Path) -> tuple[int, 
     return w, h
 
 
-def _distortion(model: str, D: list[float], path: Path) -> tuple[str, tuple[float, ...]]:
-    """The model and coefficients, checked against :data:`DISTORTION_COUNTS`."""
+def check_distortion(model: str, D: list[float], path: object) -> tuple[str, tuple[float, ...]]:
+    """The model and coefficients, checked against :data:`DISTORTION_COUNTS` (``path`` names
+    the source in the error: a file, or a bag's topic)."""
     counts = DISTORTION_COUNTS.get(model)
     if counts is None or len(D) in counts or not any(D):
         if counts is not None and not D:
@@ -129,7 +130,7 @@ def camera_from_dict(doc: dict[str, Any], path: Path) -> Camera:
     model = doc.get("distortion_model") or ("plumb_bob" if D else "none")
     if not isinstance(model, str):
         raise DatasetError(f"{path}: invalid distortion_model: {_kind(model)}, not a name")
-    model, coefficients = _distortion(model, D, path)
+    model, coefficients = check_distortion(model, D, path)
     name = doc.get("camera_name") or "camera"
     try:
         return Camera(w, h, K, model, coefficients, name=str(name)[:200])

@@ -17,8 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
+from icpnp.dataset.camera_info import check_distortion
 from icpnp.dataset.clouds.pointcloud import PointCloud
 from icpnp.dataset.images import decode_bytes, mask_from_pixels, to_bgr, to_uint8
+from icpnp.dataset.limits import check_image_size
 from icpnp.dataset.types import SINGLE_OBJECT
 from icpnp.errors import ConfigError, DatasetError
 
@@ -263,7 +265,9 @@ def camera_from_info(msg: Any, where: str) -> Camera:
     width, height = int(msg.width), int(msg.height)
     if width <= 0 or height <= 0:
         raise DatasetError(f"{where}: CameraInfo image size is {width}x{height}")
+    check_image_size(width, height, where, "CameraInfo image")
     model = str(msg.distortion_model) or ("plumb_bob" if any(D) else "none")
+    model, D = check_distortion(model, list(D), where)  # the camera_info YAML's count rule
     name = str(getattr(msg.header, "frame_id", "") or "camera")
     try:
         return Camera(width, height, K.reshape(3, 3), model, D, name=name)

@@ -44,7 +44,9 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import PointCloud
+from icpnp.dataset.files import read_yaml
 from icpnp.dataset.masks.sources import check_ids_seen, check_mask_ids
+from icpnp.dataset.readers.bagcheck import check_bag
 from icpnp.dataset.readers.rosmsg import (
     camera_from_info,
     compressed_array,
@@ -134,6 +136,10 @@ def read_rosbag(path: str | os.PathLike[str], options: ReadOptions | None = None
     if opts.mask_id is not None:
         check_mask_ids(opts.mask_id)
     reader_cls, typestore, errors = _library(bag)
+    if bag.is_dir() and (bag / "metadata.yaml").is_file():
+        # rosbags parses it with a recursive YAML composer: bound it first
+        read_yaml(bag / "metadata.yaml")
+    check_bag(bag)  # record lengths and chunk sizes against the file, before rosbags trusts them
     try:
         with reader_cls([bag], default_typestore=typestore) as reader:
             topics = _choose_topics(reader, opts, bag)
@@ -177,6 +183,14 @@ def _library(bag: Path) -> tuple[Any, Any, tuple[type[BaseException], ...]]:
         sqlite3.Error,
         struct.error,
         UnicodeDecodeError,  # a corrupt topic or type name
+        # rosbags trusts what a bag's metadata and summary say: wrong types there surface as
+        # these, and an offset into garbage as a length no allocation can satisfy
+        TypeError,
+        ValueError,
+        KeyError,
+        IndexError,
+        AttributeError,
+        MemoryError,
     )
     try:  # rosbags >= 0.11 reads sqlite3 bags with apsw, whose errors are not sqlite3's
         import apsw
@@ -433,11 +447,19 @@ def _decode(
         if con.topic == topics.lidar:
             out.clouds.update(dict.fromkeys(slots, decode_point_cloud2(msg, where)))
         elif con.topic == topics.image:
-            image = compressed_to_bgr(msg, where) if _compressed(con) else image_to_bgr(msg, where)
+            image = (
+                compressed_to_bgr(msg, where, camera.size)
+                if _compressed(con)
+                else image_to_bgr(msg, where)
+            )
             _check_size(image.shape, camera, where, "image")
             out.images.update(dict.fromkeys(slots, image))
         else:
-            pixels = compressed_array(msg, where) if _compressed(con) else image_array(msg, where)
+            pixels = (
+                compressed_array(msg, where, camera.size)
+                if _compressed(con)
+                else image_array(msg, where)
+            )
             _check_size(pixels.shape, camera, where, "mask")
             lossy = _compressed(con) and "png" not in str(msg.format).lower()
             masks = masks_from_pixels(pixels, opts.mask_id, where, lossy)

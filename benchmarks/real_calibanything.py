@@ -91,7 +91,7 @@ def main() -> None:
             f"| {' '.join(f'{100 * v:.1f}' for v in u.sigma_cam_xyz_m)} | {ratio:.1f}x |"
         )
         for c in r.checks:
-            print(f"|  | {c['level']}: {c['message'][:110]} | | | | | |")
+            print(f"|  | {c.level} {c.code}: {c.message[:110]} | | | | | |")
 
 
 if __name__ == "__main__":

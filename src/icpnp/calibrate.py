@@ -40,6 +40,7 @@ from icpnp.quality import (
     data_checks,
     minimum_check,
     model_error_checks,
+    model_error_prior,
     observation_report,
     result_checks,
     uncertainty,
@@ -97,18 +98,22 @@ def calibrate(
     if any(set(f.masks) - set(f.object_clouds) for f in dataset.frames):
         say(f"finding the objects in {len(dataset.frames)} scans")
     extraction = _extract_if_needed(dataset, T_init, mounting, cfg)
+    t_extract = time.perf_counter() - t0
     fields: dict[tuple[str, str], MaskField] = {}
-    observations = dataset_observations(dataset, cfg, extraction, fields)
-    t_obs = time.perf_counter() - t0
+    built: dict[tuple[str, str], tuple[object, Observation]] = {}
+    observations = dataset_observations(dataset, cfg, extraction, fields, built)
+    t_obs = time.perf_counter() - t0 - t_extract
     say(f"solving ({method}, {len(observations)} observations)")
     result = solve(
         observations, dataset.camera, T_init, method, start=start, mounting=mounting, config=cfg
     )
-    timings = {"observations": t_obs, **result.timings_s}
+    timings = {"extraction": t_extract, "observations": t_obs, **result.timings_s}
     if extraction is not None and cfg.extraction.refine:
         t0 = time.perf_counter()
         say("refining the object points with the calibration")
-        result, observations = _refine(dataset, extraction, result, method, cfg, fields)
+        result, observations = _refine(
+            dataset, extraction, result, method, cfg, fields, observations, built
+        )
         timings["refine"] = time.perf_counter() - t0
     if cfg.quality.bootstrap_samples > 0 and len(observations) >= max(
         cfg.quality.bootstrap_min_observations, 2
@@ -123,6 +128,8 @@ def calibrate(
             cfg.solver,
             result.uncertainty,
             cfg.quality.bootstrap_samples,
+            mask_dilation_px=result.mask_dilation_px or 0.0,
+            method=cfg.quality.bootstrap_method,
         )
         result.uncertainty.bootstrap = boot
         result.checks += bootstrap_check(boot, len(observations), cfg.quality)
@@ -190,12 +197,14 @@ def _refine(
     method: str,
     cfg: CalibrationConfig,
     fields: dict[tuple[str, str], MaskField],
+    observations: list[Observation],
+    built: dict[tuple[str, str], tuple[object, Observation]],
 ) -> tuple[CalibrationResult, list[Observation]]:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
     object (a cluster that merged two cars is cut to the masked one); solve again from there.
     A first round keeps a wide margin when the first result is poor, a second a tight one.
-    A round is kept only when it fits the masks better. Returns the result and its
-    observations."""
+    A round is kept only when it fits the masks better. ``observations``: the result's (the
+    extraction's as it stands, not rebuilt here). Returns the result and its observations."""
     from icpnp.objects import refine_with_extrinsic
 
     rms_px = np.nanmedian([o.edge_rms_px for o in result.observations])
@@ -203,7 +212,6 @@ def _refine(
     if not result.quality_ok and np.isfinite(rms_px):
         margins.insert(0, float(np.clip(3.0 * rms_px, 6.0, 40.0)))
     base = extraction.snapshot()  # every round re-selects from the original clusters
-    observations = dataset_observations(dataset, cfg, extraction, fields)
     for margin in margins:
         kept = extraction.snapshot()
         extraction.restore(base)
@@ -213,7 +221,7 @@ def _refine(
         refined = None
         if changed:
             try:
-                obs = dataset_observations(dataset, cfg, extraction, fields)
+                obs = dataset_observations(dataset, cfg, extraction, fields, built)
                 refined = solve(
                     obs, dataset.camera, result.T_cam_lidar, method, start="given", config=cfg
                 )
@@ -248,15 +256,19 @@ def dataset_observations(
     cfg: CalibrationConfig,
     extraction: Extraction | None = None,
     fields: dict[tuple[str, str], MaskField] | None = None,
+    built: dict[tuple[str, str], tuple[object, Observation]] | None = None,
 ) -> list[Observation]:
     """One observation per (frame, object mask), with the object's lidar points.
 
     Uses ``frame.object_clouds`` when the dataset supplies them, else the extraction's points;
     observations without points are skipped (the extraction says why). ``fields`` caches the
-    masks' look-up tables between calls (the masks do not change when the points are refined).
+    masks' look-up tables between calls (the masks do not change when the points are refined);
+    ``built`` keeps each observation with the cloud it was made from, reused while that cloud is
+    the same object (a refinement replaces only the clouds it changes).
     """
     obs: list[Observation] = []
     fields = {} if fields is None else fields
+    built = {} if built is None else built
     for f in dataset.frames:
         seg = extraction.segmentation.get(f.stem) if extraction is not None else None
         geometry = seg.geometry if seg is not None else ScanGeometry.from_cloud(f.cloud)
@@ -269,20 +281,23 @@ def dataset_observations(
             key = (f.stem, name)
             if key not in fields and mask.any():
                 fields[key] = MaskField.from_mask(mask)
-            obs.append(
-                make_observation(
-                    f.stem,
-                    name,
-                    cloud.points,
-                    mask,
-                    dataset.camera,
-                    geometry,
-                    ring=cloud.field("ring"),
-                    bottom_edges=cfg.objective.bottom_edges,
-                    min_points=cfg.quality.min_points,
-                    mask_field=fields.get(key),
-                )
+            if key in built and built[key][0] is cloud:
+                obs.append(built[key][1])
+                continue
+            o = make_observation(
+                f.stem,
+                name,
+                cloud.points,
+                mask,
+                dataset.camera,
+                geometry,
+                ring=cloud.field("ring"),
+                bottom_edges=cfg.objective.bottom_edges,
+                min_points=cfg.quality.min_points,
+                mask_field=fields.get(key),
             )
+            built[key] = (cloud, o)
+            obs.append(o)
     if not obs:
         raise CalibrationError("no observation has object points: nothing to calibrate")
     return obs
@@ -355,15 +370,16 @@ def assess(
     T = trace.T_cam_lidar
     reports = [observation_report(o, camera, T, cfg.objective.mask_sigma_px) for o in obs]
     model = SilhouetteModel(obs, camera, cfg.objective)
-    problem = model.problem(T)
+    problem = model.problem(T, mask_dilation_px=trace.mask_dilation_px or 0.0)
     robust = fine_kernel(cfg.objective)
     unc = uncertainty(
         problem,
         T,
         robust,
         cfg.quality.covariance_inflation,
-        None,  # model_error_prior(cfg.quality): enabled with its benchmark
+        model_error_prior(cfg.quality, cfg.objective) if cfg.quality.model_errors else None,
         [o.label for o in obs],
+        trace.mask_dilation_px,
     )
     checks: list[Check] = result_checks(
         reports, unc, T, T0, trace.converged, cfg.quality, check_deviation, why=trace.message
@@ -384,4 +400,5 @@ def assess(
         T_init=T0,
         start={},
         checks=checks,
+        mask_dilation_px=trace.mask_dilation_px,
     )

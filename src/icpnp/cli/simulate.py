@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from icpnp.cli._common import app, fail, parse_sets
+from icpnp.cli._common import app, fail, parse_sets, setup_logging
 from icpnp.cli.calibrate import print_metrics, print_result
 from icpnp.errors import IcpnpError
 
@@ -136,7 +136,7 @@ def demo(
     from icpnp.simulate import simulate as run_sim
     from icpnp.simulate.writer import write_simulation
 
-    logging.basicConfig(level=logging.WARNING, format="icpnp: %(message)s")
+    setup_logging(logging.WARNING)
     scenario = "paper" if paper else "demo"
     try:
         sim = run_sim(named_scenario(scenario), seed=seed)

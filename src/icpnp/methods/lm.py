@@ -6,7 +6,7 @@ Jacobian wrt the left perturbation) and a kernel; it knows nothing of masks or l
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -14,8 +14,7 @@ from numpy.typing import NDArray
 
 from icpnp.config import ObjectiveConfig, SolverConfig
 from icpnp.config.calibration import Loss
-from icpnp.geometry import left_perturb
-from icpnp.residuals import Problem
+from icpnp.residuals import Linearization, Problem
 
 FloatArray = NDArray[np.float64]
 
@@ -28,8 +27,9 @@ class RobustKernel(Protocol):
         """The loss's name (``huber``, ``cauchy``)."""
         ...
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
-        """IRLS weights (K,) and the total robust cost sum rho(r_i)."""
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
+        """IRLS weights (K,) and the total robust cost sum rho(r_i); with ``scale`` (K,), each
+        row counts that many times (weights and cost multiplied by it)."""
         ...
 
 
@@ -40,11 +40,11 @@ class Huber:
     k: float
     name: str = "huber"
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
         a = np.abs(r)
         w = np.where(a <= self.k, 1.0, self.k / np.maximum(a, 1e-12))
         cost = np.where(a <= self.k, 0.5 * r * r, self.k * a - 0.5 * self.k * self.k)
-        return w, float(cost.sum())
+        return _scaled(w, cost, scale)
 
 
 @dataclass(frozen=True)
@@ -55,9 +55,15 @@ class Cauchy:
     k: float
     name: str = "cauchy"
 
-    def weights(self, r: FloatArray) -> tuple[FloatArray, float]:
+    def weights(self, r: FloatArray, scale: FloatArray | None = None) -> tuple[FloatArray, float]:
         q = (np.abs(r) / self.k) ** 2
-        return 1.0 / (1.0 + q), float((0.5 * self.k * self.k * np.log1p(q)).sum())
+        return _scaled(1.0 / (1.0 + q), 0.5 * self.k * self.k * np.log1p(q), scale)
+
+
+def _scaled(w: FloatArray, cost: FloatArray, scale: FloatArray | None) -> tuple[FloatArray, float]:
+    if scale is None:
+        return w, float(cost.sum())
+    return w * scale, float((cost * scale).sum())
 
 
 def kernel(name: Loss, k: float) -> RobustKernel:
@@ -78,15 +84,23 @@ def fine_kernel(cfg: ObjectiveConfig) -> RobustKernel:
 @dataclass
 class LMResult:
     """Outcome of :func:`levenberg_marquardt`: the estimate, its robust cost, the iterations run,
-    whether it stopped at a minimum, the cost per iteration and the final Gauss-Newton matrix
-    (6, 6)."""
+    whether it stopped at a minimum, the cost per iteration, the evaluations made, and the last
+    linearization with its robust weights (the final Gauss-Newton matrix :attr:`hessian`)."""
 
     T_cam_lidar: FloatArray
     cost: float
     iterations: int
     converged: bool
     history: list[float]
-    hessian: FloatArray
+    evaluations: int
+    """Residual evaluations (projections of every point) the solve made."""
+    final: Linearization = field(repr=False)
+    weights: FloatArray = field(repr=False)
+
+    @property
+    def hessian(self) -> FloatArray:
+        """The Gauss-Newton matrix J'WJ (6, 6) at the estimate (computed when asked for)."""
+        return _normal_equations(self.final, self.weights)[0]
 
 
 def levenberg_marquardt(
@@ -95,41 +109,58 @@ def levenberg_marquardt(
     robust: RobustKernel,
     max_iterations: int,
     solver: SolverConfig,
+    observation_weights: FloatArray | None = None,
 ) -> LMResult:
     """Robust (IRLS) Levenberg-Marquardt on the left perturbation of T_cam_lidar, from T0.
 
     Converged when a step is below the solver's tolerances, the relative cost decrease is
     negligible, or no downhill step exists (a local minimum). ``max_iterations = 0`` only
-    evaluates the cost at T0 (used to score an estimate).
+    evaluates the cost at T0 (used to score an estimate). ``observation_weights`` (n,): each
+    observation's rows count that many times (a bootstrap resample without rebuilding the
+    problem; every row must know its observation).
     """
     tol_rot, tol_trans = np.radians(solver.tol_rotation_deg), solver.tol_translation_m
     T = np.asarray(T0, dtype=float).copy()
+
+    def weigh(lin: Linearization) -> tuple[FloatArray, float]:
+        if observation_weights is None:
+            return robust.weights(lin.r)
+        if (lin.obs_index < 0).any():
+            raise ValueError("observation weights need every row's observation")
+        return robust.weights(lin.r, observation_weights[lin.obs_index])
+
     lin = problem.linearize(T)
-    w, cost = robust.weights(lin.r)
+    w, cost = weigh(lin)
+    evaluations = 1
     lam = 1e-3
     history = [cost]
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        H = lin.J.T @ (w[:, None] * lin.J)
-        g = lin.J.T @ (w * lin.r)
+        H, g = _normal_equations(lin, w)
         improved = False
         for _ in range(10):
             A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
             try:
-                delta = -np.linalg.solve(A, g)
+                delta: FloatArray = -np.linalg.solve(A, g).astype(float)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
-            T_new = left_perturb(T, delta)
-            lin_new = problem.linearize(T_new)
-            w_new, cost_new = robust.weights(lin_new.r)
+            if np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans:
+                break  # a step this small ends the solve whether it is taken or not: no need
+                # to evaluate it (at a minimum, the kinks of the hinges reject tiny steps)
+            T_new = _left_step(T, delta)
+            lin_new = problem.linearize(T_new)  # its Jacobian only if the step is taken
+            w_new, cost_new = weigh(lin_new)
+            evaluations += 1
             if cost_new <= cost:
                 improved = True
                 break
             lam *= 4.0
         if not improved:
-            converged = True  # no downhill step exists at this damping: a (local) minimum
+            # no downhill step exists at this damping, or the next step is negligible: a
+            # (local) minimum
+            converged = True
             break
         small = np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans
         rel = (cost - cost_new) / max(cost, 1e-12)
@@ -139,5 +170,28 @@ def levenberg_marquardt(
         if small or rel < 1e-10:
             converged = True
             break
-    H = lin.J.T @ (w[:, None] * lin.J)
-    return LMResult(T, cost, it, converged, history, H)
+    return LMResult(T, cost, it, converged, history, evaluations, lin, w)
+
+
+def _normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """J'WJ (6, 6) and J'Wr (6,) from the Jacobian's nonzero rows only."""
+    rows, Ja = lin.sparse_jacobian()
+    wa = w[rows]
+    return Ja.T @ (wa[:, None] * Ja), Ja.T @ (wa * lin.r[rows])
+
+
+def _left_step(T: FloatArray, delta: FloatArray) -> FloatArray:
+    """:func:`icpnp.geometry.left_perturb` written out (Rodrigues' formula): the solver takes
+    thousands of steps, and building a scipy Rotation costs more than a whole step's algebra."""
+    w = delta[:3]
+    th = float(np.sqrt(w @ w))
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        R = np.eye(3) + W
+    else:
+        R = np.eye(3) + (np.sin(th) / th) * W + ((1.0 - np.cos(th)) / (th * th)) * (W @ W)
+    out = np.empty((4, 4))
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ T[:3, 3] + delta[3:]
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out

@@ -228,80 +228,49 @@ def merge_fragments(
     points: FloatArray, labels: IntArray, max_gap_m: float, max_ratio: float
 ) -> IntArray:
     """Join small clusters to a bigger one they nearly touch (a car roof seen at a grazing angle
-    leaves its own ring-shaped cluster: far from the next ring in range, close in 3D).
-
-    Clusters are visited from the largest down; one joins the first (largest) earlier cluster of
-    at least 30 points, at least ``1 / max_ratio`` times its size, that has a point within
-    ``max_gap_m`` of one of its points (measured against that cluster's own points, not what
-    joined it since). Only pairs of clusters with points in neighbouring voxels of ``max_gap_m``
-    are measured: a real scan has thousands of small clusters, and comparing each with every
-    big one took most of the extraction's time (0.5 s of a 120k-point KITTI scan).
-    """
-    valid = np.nonzero(labels >= 0)[0]
+    leaves its own ring-shaped cluster: far from the next ring in range, close in 3D)."""
+    valid = np.flatnonzero(labels >= 0)
     if len(valid) == 0:
         return labels
-    uniq, dense, counts = np.unique(labels[valid], return_inverse=True, return_counts=True)
-    dense = dense.reshape(-1)
-    members = np.split(valid[np.argsort(dense, kind="stable")], np.cumsum(counts)[:-1])
-    near = _near_pairs(points[valid], dense, max(max_gap_m, 1e-6))
-    rank = np.empty(len(uniq), np.int64)
-    order = np.argsort(-counts, kind="stable")
-    rank[order] = np.arange(len(uniq))
-    out = labels.copy()
-    targets: set[int] = set()  # clusters others may join (kept, 30+ points)
-    trees: dict[int, cKDTree] = {}  # built when first measured: most never are
+    uniq, inverse, counts = np.unique(labels[valid], return_inverse=True, return_counts=True)
+    order = np.argsort(-counts)
+    # each cluster's points, grouped once (a cluster is joined only to one bigger than itself,
+    # which is never joined in turn: its points when its turn comes are its own)
+    grouped = valid[np.argsort(inverse, kind="stable")]
+    starts = np.r_[0, np.cumsum(counts)]
+    joined = uniq.copy()
+    big_trees: list[tuple[int, int, cKDTree]] = []
+    # each big cluster's box grown by the gap: a fragment outside it cannot be within the gap
+    lo = np.empty((len(uniq), 3))
+    hi = np.empty((len(uniq), 3))
+    sizes = np.empty(len(uniq))
     for k in order:
-        n = int(counts[k])
+        lab, n = int(uniq[k]), int(counts[k])
+        pts = points[grouped[starts[k] : starts[k + 1]]]
         target = None
-        for b in sorted(near.get(int(k), ()), key=lambda j: rank[j]):
-            if rank[b] >= rank[k]:
-                break
-            if b not in targets or n > max_ratio * counts[b]:
-                continue
-            if b not in trees:
-                trees[b] = cKDTree(points[members[b]])
-            d, _ = trees[b].query(points[members[k]], distance_upper_bound=max_gap_m)
-            if np.isfinite(d).any():
-                target = b
-                break
+        m = len(big_trees)
+        if m:
+            p_lo, p_hi = pts.min(axis=0), pts.max(axis=0)
+            near = (
+                (n <= max_ratio * sizes[:m])
+                & (lo[:m] <= p_hi).all(axis=1)
+                & (hi[:m] >= p_lo).all(axis=1)
+            )
+            for b in np.flatnonzero(near):  # in the order the big clusters came
+                big_lab, _, tree = big_trees[b]
+                if np.isfinite(tree.query(pts, distance_upper_bound=max_gap_m)[0]).any():
+                    target = big_lab
+                    break
         if target is None:
             if n >= 30:
-                targets.add(int(k))
+                lo[len(big_trees)] = pts.min(axis=0) - max_gap_m
+                hi[len(big_trees)] = pts.max(axis=0) + max_gap_m
+                sizes[len(big_trees)] = n
+                big_trees.append((lab, n, cKDTree(pts)))
         else:
-            out[members[k]] = uniq[target]
-    return out
-
-
-def _near_pairs(p: FloatArray, lab: IntArray, size_m: float) -> dict[int, set[int]]:
-    """Cluster pairs with points in the same or neighbouring voxels of ``size_m``: a superset of
-    the pairs within ``size_m`` of each other. Returns cluster -> the clusters near it."""
-    v = np.floor(p / size_m).astype(np.int64)
-    v -= v.min(axis=0) - 1
-    dims = v.max(axis=0) + 2
-    key = (v[:, 0] * dims[1] + v[:, 1]) * dims[2] + v[:, 2]
-    n_lab = int(lab.max()) + 1
-    pairs = np.unique(key * n_lab + lab)  # (voxel, cluster) pairs, sorted by voxel
-    vk, vl = pairs // n_lab, pairs % n_lab
-    found_a, found_b = [], []
-    for dx, dy, dz in np.ndindex(3, 3, 3):
-        off = ((dx - 1) * dims[1] + (dy - 1)) * dims[2] + (dz - 1)
-        if off < 0:
-            continue
-        lo = np.searchsorted(vk, vk + off, side="left")
-        hi = np.searchsorted(vk, vk + off, side="right")
-        reps = hi - lo
-        a = np.repeat(np.arange(len(vk)), reps)
-        first = np.repeat(np.cumsum(reps) - reps, reps)  # where each voxel's matches start
-        b = np.repeat(lo, reps) + np.arange(len(a)) - first
-        keep = vl[a] != vl[b]
-        found_a.append(vl[a][keep])
-        found_b.append(vl[b][keep])
-    out: dict[int, set[int]] = {}
-    if found_a:
-        both = np.unique(np.concatenate(found_a) * n_lab + np.concatenate(found_b))
-        for x, y in zip((both // n_lab).tolist(), (both % n_lab).tolist(), strict=True):
-            out.setdefault(x, set()).add(y)
-            out.setdefault(y, set()).add(x)
+            joined[k] = target
+    out = labels.copy()
+    out[valid] = joined[inverse]
     return out
 
 

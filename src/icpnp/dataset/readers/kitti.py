@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import read_point_cloud
 from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.limits import read_text
 from icpnp.dataset.masks.boxes import read_label_2_file
 from icpnp.dataset.masks.sources import masks_from_boxes, select_frames
 from icpnp.dataset.readers.kitti_calib import object_calibration, raw_calibration, split_projection
@@ -148,10 +149,7 @@ def read_timestamps(path: Path) -> list[int | None]:
     empty (drive 2011_09_26_0009's velodyne stamps, frames 177-180), and skipping them would
     shift every later frame's stamp.
     """
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: cannot read the timestamps ({err})") from err
+    lines = read_text(path, what="timestamps file").splitlines()
     out: list[int | None] = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():

@@ -43,8 +43,10 @@ from icpnp.quality import (
     model_error_prior,
     observation_report,
     result_checks,
+    start_checks,
     uncertainty,
 )
+from icpnp.quality.checks import START_CHECKS
 from icpnp.residuals import SilhouetteModel
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
@@ -112,7 +114,7 @@ def calibrate(
         t0 = time.perf_counter()
         say("refining the object points with the calibration")
         result, observations = _refine(
-            dataset, extraction, result, method, cfg, fields, observations, built
+            dataset, extraction, result, method, cfg, fields, observations, built, mounting != "all"
         )
         timings["refine"] = time.perf_counter() - t0
     if cfg.quality.bootstrap_samples > 0 and len(observations) >= max(
@@ -199,6 +201,7 @@ def _refine(
     fields: dict[tuple[str, str], MaskField],
     observations: list[Observation],
     built: dict[tuple[str, str], tuple[object, Observation]],
+    check_deviation: bool = True,
 ) -> tuple[CalibrationResult, list[Observation]]:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
     object (a cluster that merged two cars is cut to the masked one); solve again from there.
@@ -227,11 +230,16 @@ def _refine(
                 )
             except CalibrationError:
                 refined = None
+        if refined is not None:  # judged against the run's own start, not this round's
+            refined.T_init, refined.start = result.T_init, result.start
+            refined.checks = [c for c in refined.checks if c.code not in START_CHECKS]
+            refined.checks += start_checks(
+                refined.T_cam_lidar, result.T_init, cfg.quality, check_deviation
+            )
         better = refined is not None and (
             (refined.quality_ok, -_edge_ratio(refined)) >= (result.quality_ok, -_edge_ratio(result))
         )
         if better and refined is not None:
-            refined.T_init, refined.start = result.T_init, result.start
             result, observations = refined, obs
         else:
             extraction.restore(kept)

@@ -14,6 +14,7 @@ from icpnp.quality.checks import (
     minimum_check,
     model_error_checks,
     result_checks,
+    start_checks,
 )
 from icpnp.quality.covariance import (
     AXIS_NAMES,
@@ -42,5 +43,6 @@ __all__ = [
     "model_error_prior",
     "observation_report",
     "result_checks",
+    "start_checks",
     "uncertainty",
 ]

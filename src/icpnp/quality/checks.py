@@ -78,6 +78,32 @@ def result_checks(
                 f"error (limit {cfg.max_edge_rms_ratio:.1f}x)",
             )
         )
+    out += start_checks(T, T0, cfg, check_deviation)
+    for r in reports:
+        if r.in_image_fraction < 0.5:
+            out.append(
+                Check(
+                    "out-of-image",
+                    FAIL,
+                    f"{r.frame}/{r.object}: most object points project outside the image",
+                )
+            )
+    out += _uncertainty_checks(unc, cfg)
+    return out
+
+
+START_CHECKS = ("init-deviation", "init-offset")
+"""Codes of :func:`start_checks`: judged against the run's own start, also after a refinement
+that re-solved from an intermediate result."""
+
+
+def start_checks(
+    T: FloatArray, T0: FloatArray, cfg: QualityConfig, check_deviation: bool = True
+) -> list[Check]:
+    """FAIL when the result turned (``init-deviation``, unless ``check_deviation`` is off, as
+    with ``--mounting all``) or moved the camera (``init-offset``) implausibly far from the
+    initial guess or mounting ``T0``."""
+    out = []
     if check_deviation:
         dev = rotation_angle_deg(T[:3, :3], T0[:3, :3])
         if dev > cfg.max_init_deviation_deg:
@@ -90,18 +116,7 @@ def result_checks(
                     "are not the masked object; try --mounting all if the mounting is unknown",
                 )
             )
-    out += _offset_check(T, T0, cfg)
-    for r in reports:
-        if r.in_image_fraction < 0.5:
-            out.append(
-                Check(
-                    "out-of-image",
-                    FAIL,
-                    f"{r.frame}/{r.object}: most object points project outside the image",
-                )
-            )
-    out += _uncertainty_checks(unc, cfg)
-    return out
+    return out + _offset_check(T, T0, cfg)
 
 
 def _offset_check(T: FloatArray, T0: FloatArray, cfg: QualityConfig) -> list[Check]:
@@ -472,5 +487,6 @@ __all__ = [
     "minimum_check",
     "model_error_checks",
     "result_checks",
+    "start_checks",
     "verdict_of",
 ]

@@ -57,6 +57,10 @@ def register(
     bad = Registration(T0, False, 0.0, float("inf"), method or "none", False)
     if len(tgt) < 10 or len(src) < 10 or not (np.isfinite(tgt).all() and np.isfinite(src).all()):
         return bad
+    # small_gicp warns on stderr (and gives nothing useful) when a downsampled cloud is tiny:
+    # random bytes read as a scan fill a handful of metre voxels
+    if min(_voxel_count(tgt, downsampling_m), _voxel_count(src, downsampling_m)) < MIN_VOXELS:
+        return bad
     if method is None:
         method = "GICP" if min(len(tgt), len(src)) >= GICP_MIN_POINTS else "ICP"
     res = small_gicp.align(
@@ -79,6 +83,20 @@ def register(
     rmse = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else float("inf")
     ok = bool(res.converged) and frac >= min_inlier_fraction and rmse <= max_rmse_m
     return Registration(T, bool(res.converged), frac, rmse, method, ok)
+
+
+MIN_VOXELS = 10
+"""Fewest occupied voxels (of the downsampling size) each cloud needs to be registered."""
+
+
+def _voxel_count(points: FloatArray, size_m: float) -> int:
+    """Occupied voxels of ``size_m`` (the cloud small_gicp would keep after downsampling)."""
+    if size_m <= 0:
+        return len(points)
+    cells = np.floor(points / size_m)
+    if not np.isfinite(cells).all() or np.abs(cells).max() > 2**40:
+        return 0  # coordinates too large for a voxel grid: not a scan
+    return len(np.unique(cells.astype(np.int64), axis=0))
 
 
 def register_scans(

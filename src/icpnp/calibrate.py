@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -163,7 +164,8 @@ def _refine(
     built: dict[tuple[str, str], tuple[object, Observation]],
 ) -> tuple[CalibrationResult, list[Observation]]:
     """Alternate like ICP: with a calibration in hand, the masks tell which points belong to each
-    object (a cluster that merged two cars is cut to the masked one); solve again from there.
+    object (a cluster that merged two cars is cut to the masked one); solve again from there
+    (warm: the default method's fine solves only, from the first result).
     A first round keeps a wide margin when the first result is poor, a second a tight one.
     A round is kept only when it fits the masks better. ``observations``: the result's (the
     extraction's as it stands, not rebuilt here). Returns the result and its observations."""
@@ -174,6 +176,9 @@ def _refine(
     if not result.quality_ok and np.isfinite(rms_px):
         margins.insert(0, float(np.clip(3.0 * rms_px, 6.0, 40.0)))
     base = extraction.snapshot()  # every round re-selects from the original clusters
+    # warm: the solve starts at the first one's answer, so the default method skips its coarse
+    # stage (the far-start robustness) and goes straight to the fine solves
+    warm = replace(cfg, default=replace(cfg.default, coarse_iterations=0))
     for margin in margins:
         kept = extraction.snapshot()
         extraction.restore(base)
@@ -185,7 +190,7 @@ def _refine(
             try:
                 obs = dataset_observations(dataset, cfg, extraction, fields, built)
                 refined = solve(
-                    obs, dataset.camera, result.T_cam_lidar, method, start="given", config=cfg
+                    obs, dataset.camera, result.T_cam_lidar, method, start="given", config=warm
                 )
             except CalibrationError:
                 refined = None

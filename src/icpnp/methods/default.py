@@ -71,7 +71,8 @@ def solve_default(
         for T in hypotheses
     ]
     best: tuple[float, LMResult, LMResult] | None = None
-    for r in _distinct_best(runs, cfg.default.refine_top_k):
+    picked = _distinct_best(runs, cfg.default.refine_top_k)
+    for r in picked:
         T1 = r.T_cam_lidar
         f1 = levenberg_marquardt(
             model.problem(T1), T1, coarse, cfg.solver.max_iterations, cfg.solver
@@ -79,6 +80,9 @@ def solve_default(
         T2 = f1.T_cam_lidar
         f2 = levenberg_marquardt(model.problem(T2), T2, fine, cfg.solver.max_iterations, cfg.solver)
         T3 = f2.T_cam_lidar
+        if len(picked) == 1:  # nothing to compare it with: no need to score it
+            best = (0.0, r, f2)
+            break
         score = levenberg_marquardt(model.problem(T3, coverage=True), T3, coarse, 0, cfg.solver)
         if best is None or score.cost < best[0]:
             best = (score.cost, r, f2)

@@ -14,6 +14,7 @@ the result and under the reference.
 Usage::
 
     python benchmarks/real_calibanything.py [--data ../shared/data/calibanything-ours]
+        [--set objective.estimate_mask_dilation=false]
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from icpnp.calibrate import calibrate, dataset_observations
-from icpnp.config import CalibrationConfig
+from icpnp.cli._common import parse_sets
+from icpnp.config import CalibrationConfig, override
 from icpnp.dataset.readers.calibanything import read_calibanything
 from icpnp.dataset.types import Dataset
 from icpnp.geometry import perturb_T_cam_lidar, pose_error
@@ -61,6 +63,12 @@ def main() -> None:
     )
     here = Path(__file__).resolve().parents[1]
     ap.add_argument("--data", type=Path, default=here.parent / "shared/data/calibanything-ours")
+    ap.add_argument(
+        "--set",
+        action="append",
+        metavar="SECTION.KEY=VALUE",
+        help="a calibration setting, as icpnp calibrate's --set (repeatable)",
+    )
     a = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     ds = load(a.data)
@@ -75,12 +83,13 @@ def main() -> None:
         starts[f"5 deg + 0.2 m/axis, seed {seed}"] = perturb_T_cam_lidar(
             T_ref, 5 * s[:3], 0.2 * s[3:]
         )
+    cfg = override(CalibrationConfig(), parse_sets(a.set))
     print(f"edge residual / expected under the reference: {residual_ratio(ds, T_ref):.1f}x")
     print("| start | start error | result vs reference | verdict | sigma rpy deg | "
           "sigma cam xyz cm | edge residual / expected |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
     for name, T0 in starts.items():
-        r = calibrate(ds, T0)
+        r = calibrate(ds, T0, config=cfg)
         e0, e = pose_error(T0, T_ref), pose_error(r.T_cam_lidar, T_ref)
         u = r.uncertainty
         ratio = np.nanmedian([o.edge_rms_ratio for o in r.observations])

@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 
 from icpnp.calibrate import calibrate, solve
+from icpnp.cli._common import parse_sets
+from icpnp.config import CalibrationConfig, override
 from icpnp.errors import CalibrationError
 from icpnp.geometry import pose_error
 from icpnp.metrics import mean_reprojection_error_px
@@ -60,9 +62,12 @@ SCENARIOS = ("paper", "spread", "spread-16-distorted")
 CONVERGED_DEG, CONVERGED_M = 5.0, 0.25
 
 
-def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str, Any]]:
+def run_trial(
+    args: tuple[str, int, list[str], dict[str, Any], dict[str, Any]],
+) -> list[dict[str, Any]]:
     """All methods on one simulated scene."""
-    scenario, seed, methods, overrides = args
+    scenario, seed, methods, overrides, settings = args
+    cfg = override(CalibrationConfig(), settings)
     s = simulate(named_scenario(scenario, images=False, **overrides), seed=seed)
     obs = truth_observations(s)
     pts = np.concatenate([o.points_lidar for o in obs])
@@ -71,10 +76,12 @@ def run_trial(args: tuple[str, int, list[str], dict[str, Any]]) -> list[dict[str
         t0 = time.perf_counter()
         try:
             if method == "default-raw":
-                res = calibrate(s.dataset, s.T_cam_lidar_init)
+                res = calibrate(s.dataset, s.T_cam_lidar_init, config=cfg)
             else:
                 name, _, start = method.partition("@")
-                res = solve(obs, s.dataset.camera, s.T_cam_lidar_init, name, start=start or None)
+                res = solve(
+                    obs, s.dataset.camera, s.T_cam_lidar_init, name, start=start or None, config=cfg
+                )
         except CalibrationError as err:
             rows.append(_failed_row(scenario, seed, method, time.perf_counter() - t0, str(err)))
             continue
@@ -211,11 +218,22 @@ def main() -> None:
         default=[],
         help="scenario option key=value (repeatable), e.g. --set n_frames=4",
     )
+    ap.add_argument(
+        "--config",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="a calibration setting, as icpnp calibrate's --set (repeatable), e.g. --config "
+        "objective.estimate_mask_dilation=false",
+    )
     ap.add_argument("--workers", type=int, default=max(mp.cpu_count(), 1))
     ap.add_argument("--out", type=Path, default=Path("bench_out/table2.json"))
     a = ap.parse_args()
     scenarios = SCENARIOS if a.all else (a.scenario,)
     overrides = {k: json.loads(v) for k, v in (o.split("=", 1) for o in a.overrides)}
+    settings = parse_sets(a.settings)
+    override(CalibrationConfig(), settings)  # a wrong setting fails here, not in every worker
     jobs = []
     for sc in scenarios:
         methods = a.methods or (
@@ -223,14 +241,16 @@ def main() -> None:
             if sc == "paper"
             else ["default", "default-raw", "closest", "closest-affine", "keypoints"]
         )
-        jobs += [(sc, a.first_seed + k, methods, overrides) for k in range(a.trials)]
+        jobs += [(sc, a.first_seed + k, methods, overrides, settings) for k in range(a.trials)]
     t0 = time.perf_counter()
     with mp.Pool(a.workers) as pool:
         rows = [r for rs in pool.imap_unordered(run_trial, jobs) for r in rs]
     rows.sort(key=lambda r: (r["scenario"], r["method"], r["seed"]))
-    if overrides:
+    if overrides or settings:
         for r in rows:
-            r["scenario"] += " " + " ".join(f"{k}={v}" for k, v in overrides.items())
+            r["scenario"] += " " + " ".join(
+                f"{k}={v}" for k, v in {**overrides, **settings}.items()
+            )
     summary = summarize(rows)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps({"summary": summary, "trials": rows}, indent=1))

@@ -191,19 +191,19 @@ POLISH_EVALUATIONS = 60
 """Most overlap evaluations :func:`_polish` spends on one hypothesis."""
 
 
-def _polish(T: FloatArray, quality: Callable[[FloatArray], tuple[int, float]]) -> FloatArray:
+def _polish(T: FloatArray, quality: Callable[[FloatArray], FloatArray], floor: float) -> FloatArray:
     """Turn a hypothesis about the camera's own axes, keeping its centre, while the mean
     overlap grows without losing a mask (coordinate ascent, 4 to 0.5 degree steps; ``quality``
-    gives the number of masks covered well enough and the mean overlap, compared in that
-    order, so that a turn never gives up one mask's cluster to raise the others'). A guess
-    that is a few degrees off (KITTI-360's nominal axes: 5 deg of pitch, the camera 0.8 m
-    ahead of the lidar) projects the objects 50-90 px from their masks; a few steps bring them
-    onto them. A
-    hypothesis under which no cluster overlaps any mask is left as it is."""
+    gives each mask's overlap: a turn is taken when it raises the mean and leaves every mask
+    that had ``floor`` or more at ``floor`` or more, so that it never gives up one mask's
+    cluster to raise the others'). A guess that is a few degrees off (KITTI-360's nominal
+    axes: 5 deg of pitch, the camera 0.8 m ahead of the lidar) projects the objects 50-90 px
+    from their masks; a few steps bring them onto them. A hypothesis under which no cluster
+    overlaps any mask is left as it is."""
     from scipy.spatial.transform import Rotation
 
     best_T, best_q = T, quality(T)
-    if best_q[1] <= 0.0:
+    if len(best_q) == 0 or best_q.mean() <= 0.0:
         return T
     centre = invert_T(T)[:3, 3]
     spent = 1
@@ -217,7 +217,8 @@ def _polish(T: FloatArray, quality: Callable[[FloatArray], tuple[int, float]]) -
                 cand = make_T(R, -R @ centre)
                 q = quality(cand)
                 spent += 1
-                if q[0] > best_q[0] or (q[0] == best_q[0] and q[1] > best_q[1] + 1e-4):
+                kept = bool(np.all(q[best_q >= floor] >= floor))
+                if kept and q.mean() > best_q.mean() + 1e-4:
                     best_T, best_q, improved = cand, q, True
                     break
     return best_T
@@ -300,11 +301,8 @@ def choose(
         pick = _assign(masks, table)
         return [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)], table
 
-    def covered(T: FloatArray) -> tuple[int, float]:
-        scores, _ = _scores(T)
-        if not scores:
-            return 0, 0.0
-        return sum(v >= cfg.min_overlap for v in scores), float(np.mean(scores))
+    def overlaps(T: FloatArray) -> FloatArray:
+        return np.asarray(_scores(T)[0], dtype=float)
 
     alternatives = association.alternatives if association is not None else []
     starts = hypotheses(guesses, R_b, centre, alternatives)
@@ -313,7 +311,7 @@ def choose(
     others = [(name, T) for name, T in starts if name != "initial guess"]
     ranked = sorted(((evaluate(T)[0], name, T) for name, T in others), key=lambda r: -r[0])
     for name, T0 in given + [(name, T) for _, name, T in ranked[:POLISHED]]:
-        T = _polish(T0, covered)
+        T = _polish(T0, overlaps, cfg.min_overlap)
         _, quality, table = evaluate(T)
         if best is None or quality > best[0]:
             best = (quality, name, table)

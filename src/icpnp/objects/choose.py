@@ -432,14 +432,23 @@ def _tracks(
             # driven around between frames taken seconds apart): no track to hold it to
             continue
         bad, doubt = off_track(track, static, cfg.track_tolerance_m)
+        spread_m = max(bad.values(), default=0.0)
         for key, d in bad.items():
             out.chosen[key] = None
             out.settled.add(key)
-            what = "its frames disagree on where it is" if doubt else "off its track"
-            out.notes.append(
-                f"{masks[key].summary.frame}/{name}: the chosen cluster is {d:.1f} m {what} "
-                f"({'static' if static else 'moving'}, tolerance {cfg.track_tolerance_m:.1f} m)"
-            )
+            where = f"{masks[key].summary.frame}/{name}"
+            if doubt:
+                out.notes.append(
+                    f"{where}: the frames of this static object put it up to {spread_m:.1f} m "
+                    f"apart (tolerance {cfg.track_tolerance_m:.1f} m) and which cluster is wrong "
+                    "cannot be told"
+                )
+            else:
+                out.notes.append(
+                    f"{where}: the chosen cluster is {d:.1f} m off its track "
+                    f"({'static' if static else 'moving'}, tolerance "
+                    f"{cfg.track_tolerance_m:.1f} m)"
+                )
     return out
 
 

@@ -33,10 +33,12 @@ OPTIONAL = {"note"}
 @dataclass(frozen=True)
 class BoxSet:
     """One fixture file: where its images are (``{stem}`` is the frame key) and whether its
-    frames are consecutive (the same name is then the same physical object)."""
+    frames are consecutive (the same name is then the same physical object); ``empty_ok``: one
+    camera of a rig may see nothing worth a box (its file says so with an empty list)."""
 
     images: str
     consecutive: bool
+    empty_ok: bool = False
 
 
 _RAW = "kitti-raw-0926-0009/2011_09_26/2011_09_26_drive_0009_sync"
@@ -54,6 +56,17 @@ SETS: dict[str, BoxSet] = {
     "sustech-3cam-left.json": BoxSet("sustech-3cam/camera/left/{stem}.jpg", True),
     "sustech-3cam-right.json": BoxSet("sustech-3cam/camera/right/{stem}.jpg", True),
     "calibanything-ours.json": BoxSet("calibanything-ours/{stem}/calib.jpg", False),
+    **{
+        f"nuscenes-{cam}.json": BoxSet("mmdet3d-demo/nuscenes/{stem}.jpg", False, True)
+        for cam in (
+            "CAM_FRONT",
+            "CAM_FRONT_LEFT",
+            "CAM_FRONT_RIGHT",
+            "CAM_BACK",
+            "CAM_BACK_LEFT",
+            "CAM_BACK_RIGHT",
+        )
+    },
 }
 
 
@@ -75,7 +88,7 @@ def test_every_fixture_file_is_listed() -> None:
 @pytest.mark.parametrize("fname", sorted(SETS))
 def test_structure_and_conventions(fname: str) -> None:
     data = _load(fname)
-    assert data and any(data.values()), f"{fname}: no box"
+    assert data and (SETS[fname].empty_ok or any(data.values())), f"{fname}: no box"
     for stem, boxes in data.items():
         assert isinstance(boxes, list), f"{fname} {stem}: expected a list of boxes"
         for box in boxes:

@@ -95,6 +95,24 @@ def calibrate(
         CalibrationError: the data cannot give a calibration (named frame and reason).
         ConfigError: an unknown method, start or mounting, or a T_init that is not rigid.
     """
+    result, _ = calibrate_observed(
+        dataset, T_init, method, start=start, mounting=mounting, config=config, progress=progress
+    )
+    return result
+
+
+def calibrate_observed(
+    dataset: Dataset,
+    T_init: FloatArray | None = None,
+    method: str = "default",
+    *,
+    start: str | None = None,
+    mounting: str | None = None,
+    config: CalibrationConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[CalibrationResult, list[Observation]]:
+    """:func:`calibrate`, also returning the observations of the result (the object points
+    as the refinement left them): a rig solve (:mod:`icpnp.rig`) reuses them."""
     cfg = config or CalibrationConfig()
     _check_method(method, start)
     say = progress or (lambda stage: None)
@@ -148,7 +166,7 @@ def calibrate(
         result.object_indices = dict(extraction.indices)
         result.checks = list(extraction.notes) + result.checks
     result.checks = prepared + result.checks
-    return result
+    return result, observations
 
 
 def _prepare(

@@ -63,7 +63,7 @@ def calibrate(
         typer.Option(
             help=(
                 "Configuration YAML: any of the sections solver, start, objective, default, "
-                "closest, keypoints, quality, extraction (a run's config.yaml lists them all)."
+                "closest, keypoints, quality, extraction, rig (a run's config.yaml lists them all)."
             ),
             rich_help_panel="Method",
         ),

@@ -18,6 +18,7 @@ from icpnp.config.calibration import (
     KeypointConfig,
     ObjectiveConfig,
     QualityConfig,
+    RigConfig,
     SolverConfig,
     StartConfig,
 )
@@ -56,6 +57,7 @@ __all__ = [
     "OneOf",
     "QualityConfig",
     "Range",
+    "RigConfig",
     "Section",
     "SolverConfig",
     "StartConfig",

@@ -366,6 +366,29 @@ class ExtractionConfig(Section):
 
 
 @dataclass(frozen=True)
+class RigConfig(Section):
+    """Several cameras on one lidar (:mod:`icpnp.rig`): the known camera-to-camera links."""
+
+    link_sigma_rotation_deg: PosFloat = 0.05
+    """Uncertainty of a known camera-to-camera rotation that states none (a stereo pair's
+    factory calibration: a few hundredths of a degree), degrees."""
+    link_sigma_translation_m: PosFloat = 0.002
+    """Uncertainty of a known camera-to-camera translation that states none, metres."""
+    max_link_strain: PosFloat = 3.0
+    """A joint result may depart from a link by this many of the link's sigmas; beyond, the
+    cameras' own observations contradict the link (a wrong link, or a camera that moved): WARN."""
+    restart_rotation_deg: PosFloat = 1.0
+    """A linked camera whose own result is this far (or ``restart_translation_m``) from the best
+    linked camera's carried through the link, or fails, is calibrated again from that carried
+    extrinsic (its objects found again with it) before the joint solve."""
+    restart_translation_m: PosFloat = 0.1
+    """See ``restart_rotation_deg``, metres."""
+    max_own_disagreement: PosFloat = 4.0
+    """A camera's own result may differ from the joint one by this many sigmas (both
+    uncertainties combined) before the rig says so (WARN)."""
+
+
+@dataclass(frozen=True)
 class CalibrationConfig(Section):
     """Every section of a calibration (the YAML of ``--config`` and of a run's config.yaml)."""
 
@@ -377,3 +400,4 @@ class CalibrationConfig(Section):
     keypoints: KeypointConfig = field(default_factory=KeypointConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
+    rig: RigConfig = field(default_factory=RigConfig)

@@ -100,7 +100,7 @@ class LMResult:
     @property
     def hessian(self) -> FloatArray:
         """The Gauss-Newton matrix J'WJ (6, 6) at the estimate (computed when asked for)."""
-        return _normal_equations(self.final, self.weights)[0]
+        return normal_equations(self.final, self.weights)[0]
 
 
 def levenberg_marquardt(
@@ -137,7 +137,7 @@ def levenberg_marquardt(
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        H, g = _normal_equations(lin, w)
+        H, g = normal_equations(lin, w)
         improved = False
         for _ in range(10):
             A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
@@ -149,7 +149,7 @@ def levenberg_marquardt(
             if np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans:
                 break  # a step this small ends the solve whether it is taken or not: no need
                 # to evaluate it (at a minimum, the kinks of the hinges reject tiny steps)
-            T_new = _left_step(T, delta)
+            T_new = left_step(T, delta)
             lin_new = problem.linearize(T_new)  # its Jacobian only if the step is taken
             w_new, cost_new = weigh(lin_new)
             evaluations += 1
@@ -173,14 +173,14 @@ def levenberg_marquardt(
     return LMResult(T, cost, it, converged, history, evaluations, lin, w)
 
 
-def _normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+def normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:
     """J'WJ (6, 6) and J'Wr (6,) from the Jacobian's nonzero rows only."""
     rows, Ja = lin.sparse_jacobian()
     wa = w[rows]
     return Ja.T @ (wa[:, None] * Ja), Ja.T @ (wa * lin.r[rows])
 
 
-def _left_step(T: FloatArray, delta: FloatArray) -> FloatArray:
+def left_step(T: FloatArray, delta: FloatArray) -> FloatArray:
     """:func:`icpnp.geometry.left_perturb` written out (Rodrigues' formula): the solver takes
     thousands of steps, and building a scipy Rotation costs more than a whole step's algebra."""
     w = delta[:3]

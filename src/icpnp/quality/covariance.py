@@ -141,6 +141,17 @@ def uncertainty(
         if est:
             model["global"]["mask_dilation_px"] = [mask_dilation_px, float(np.sqrt(C[6, 6]))]
         model["share_of_variance"] = _share(cov_left - noise_only, cov_left, T)
+    return uncertainty_from_left(cov_left, T, float(np.sqrt(scale2)), model)
+
+
+def uncertainty_from_left(
+    cov_left: FloatArray,
+    T: FloatArray,
+    residual_scale: float = 1.0,
+    model_errors: dict[str, Any] | None = None,
+) -> Uncertainty:
+    """The :class:`Uncertainty` of a (6, 6) covariance of the left perturbation of T (the
+    solver's parameters: rotation vector, then translation, both in camera axes)."""
     J_cam, J_lidar = _axes(T)
     cov = J_lidar @ cov_left @ J_lidar.T
     cov_cam = J_cam @ cov_left @ J_cam.T
@@ -157,10 +168,18 @@ def uncertainty(
             "between": [AXIS_NAMES[i], AXIS_NAMES[3 + j]],
             "coefficient": float(corr[i, 3 + j]),
         },
-        residual_scale=float(np.sqrt(scale2)),
+        residual_scale=residual_scale,
         covariance=cov.tolist(),
-        model_errors=model,
+        model_errors=model_errors,
     )
+
+
+def left_covariance(unc: Uncertainty, T: FloatArray) -> FloatArray:
+    """(6, 6) the covariance of T's left perturbation behind ``unc`` (the inverse of
+    :func:`uncertainty_from_left`)."""
+    _, J_lidar = _axes(T)
+    Ji = np.linalg.inv(J_lidar)
+    return np.asarray(Ji @ np.asarray(unc.covariance, float) @ Ji.T)
 
 
 DILATION = 2

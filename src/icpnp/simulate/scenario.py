@@ -246,6 +246,9 @@ class Simulation:
     object_ids: dict[str, int]
     T_world_lidar: dict[str, FloatArray] = field(default_factory=dict)
     T_world_objects: dict[str, dict[str, FloatArray]] = field(default_factory=dict)
+    views: dict[str, Simulation] = field(default_factory=dict)
+    """The rig's other cameras (:func:`simulate`'s ``rig``), each the same scans seen by that
+    camera: its own dataset (frames where it sees a target), truth and initial guess."""
 
     def object_points(self, stem: str, name: str) -> FloatArray:
         """The true object points (N, 3) of one object in one frame's scan, lidar frame."""
@@ -260,8 +263,20 @@ FRAME_DT_S = 0.1
 """Time between simulated frames (a 10 Hz lidar), seconds."""
 
 
-def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
-    """Build the scene of ``config`` with random choices drawn from ``seed`` (deterministic)."""
+MIN_VIEW_MASK_PX = 200
+"""A rig camera's target mask with fewer pixels than this is left out (the target is out of its
+view, or barely in it); so is one the image border cuts (the rig cameras see whole targets)."""
+
+
+def simulate(
+    config: ScenarioConfig, seed: int = 0, rig: dict[str, FloatArray] | None = None
+) -> Simulation:
+    """Build the scene of ``config`` with random choices drawn from ``seed`` (deterministic).
+
+    ``rig``: more cameras of the same preset on the robot, name -> T_<name>_<camera> (from the
+    scenario's camera's optical frame to theirs); each sees the same scans (``views``), with its
+    own random draws, so the scenario's camera is the same with or without them.
+    """
     rng = np.random.default_rng(seed)
     camera = make_camera(config.camera)
     lidar = _lidar(config, np.random.default_rng([seed, 7]))
@@ -284,6 +299,10 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
     traffic = _traffic(config, object_poses, np.random.default_rng([seed, 11]))
 
     frames, labels, T_world_lidar, T_world_objects = [], {}, {}, {}
+    rig = rig or {}
+    view_frames: dict[str, list[Frame]] = {v: [] for v in rig}
+    view_T = {v: np.asarray(T, float) @ T_cam_lidar for v, T in rig.items()}
+    view_rng = {v: np.random.default_rng([seed, 13, j]) for j, v in enumerate(rig)}
     for k in range(config.n_frames):
         stem = f"{k:06d}"
         T_wl = observer[k]
@@ -325,13 +344,55 @@ def simulate(config: ScenarioConfig, seed: int = 0) -> Simulation:
                 timestamp_ns=k * 100_000_000,
             )
         )
+        for v, T_v in view_T.items():
+            seen_v = sensors.render(seen, camera, T_wl @ invert_T(T_v), view_rng[v])
+            masks_v = {}
+            for name in names:
+                clean = seen_v.instance == object_ids[name]
+                cut = clean[0].any() or clean[-1].any() or clean[:, 0].any() or clean[:, -1].any()
+                if clean.sum() >= MIN_VIEW_MASK_PX and not cut:
+                    masks_v[SINGLE_OBJECT if config.n_objects == 1 else name] = sensors.noisy_mask(
+                        clean,
+                        view_rng[v],
+                        config.mask_noise_px,
+                        config.mask_noise_correlation_px,
+                        config.mask_bias_px,
+                    )
+            if masks_v:
+                image = seen_v.image_bgr if config.images else None
+                view_frames[v].append(
+                    Frame(stem, cloud, masks_v, image, timestamp_ns=k * 100_000_000)
+                )
         labels[stem] = sc.instance
         T_world_lidar[stem] = T_wl
         T_world_objects[stem] = {n: object_poses[n][k] for n in names}
     key_ids = {SINGLE_OBJECT: 1} if config.n_objects == 1 else object_ids
     dataset = Dataset(camera, frames, None, T_cam_lidar)
+    views = {
+        v: Simulation(
+            config,
+            seed,
+            Dataset(camera, view_frames[v], None, view_T[v]),
+            view_T[v],
+            np.asarray(rig[v], float) @ T_init,
+            labels,
+            key_ids,
+            T_world_lidar,
+            T_world_objects,
+        )
+        for v in rig
+    }
     return Simulation(
-        config, seed, dataset, T_cam_lidar, T_init, labels, key_ids, T_world_lidar, T_world_objects
+        config,
+        seed,
+        dataset,
+        T_cam_lidar,
+        T_init,
+        labels,
+        key_ids,
+        T_world_lidar,
+        T_world_objects,
+        views,
     )
 
 

@@ -183,6 +183,11 @@ def _stamp_of(stem: str, path: Path | None, stamps: list[int | None]) -> int | N
     return stamps[int(stem)]
 
 
+def kitti_raw_cameras(path: Path) -> list[str]:
+    """The drive's cameras (``image_00`` .. ``image_03`` with a ``data`` folder)."""
+    return [c for c in KITTI_CAMERAS if (path / c / "data").is_dir()]
+
+
 def read_kitti_raw(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read a KITTI raw drive folder (see the module docstring).
 
@@ -291,6 +296,14 @@ def _one_rig(
                 "share a calib (select them with --masks or --boxes)"
             )
     return P, T
+
+
+def kitti_object_cameras(path: Path) -> list[str]:
+    """The object folder's cameras (``image_2`` / ``image_3`` read as ``image_02`` /
+    ``image_03``); a flat folder has one."""
+    root, _ = _object_root(path)
+    found = [f"image_0{k}" for k in (2, 3) if (root / f"image_{k}").is_dir()]
+    return found or ["image_02"]
 
 
 def read_kitti_object(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:

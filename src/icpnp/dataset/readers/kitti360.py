@@ -147,6 +147,15 @@ def kitti360_calibration(root: Path, cam: str) -> tuple[Camera, FloatArray]:
     return camera, orthonormalize_T(R_rect @ invert_T(T_velo_cam))
 
 
+def kitti360_cameras(path: Path) -> list[str]:
+    """The drive's perspective cameras that have rectified images (``image_00``, ``image_01``)."""
+    found = _layout(path)
+    if found is None:
+        return []
+    root, drive = found
+    return [c for c in CAMERAS if (root / "data_2d_raw" / drive / c / "data_rect").is_dir()]
+
+
 def read_kitti360(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read a KITTI-360 drive's perspective camera and scans (see the module docstring).
 

@@ -121,6 +121,12 @@ def odometry_lidar_poses(path: str | os.PathLike[str]) -> dict[str, FloatArray]:
     }
 
 
+def kitti_odometry_cameras(path: Path) -> list[str]:
+    """The sequence's cameras (``image_K`` read as ``image_0K``)."""
+    seq = _sequence(path)
+    return [f"image_0{k}" for k in range(4) if seq is not None and (seq / f"image_{k}").is_dir()]
+
+
 def read_kitti_odometry(
     path: str | os.PathLike[str], options: ReadOptions | None = None
 ) -> Dataset:

@@ -371,6 +371,24 @@ def _samples(
     return [out[i] for i in opts.keep(len(out))]
 
 
+def mmdet3d_cameras(path: str | os.PathLike[str]) -> list[str]:
+    """The cameras of the file's first sample that have an image and a ``lidar2cam`` (nuScenes:
+    CAM_FRONT, CAM_FRONT_RIGHT, ...; KITTI: CAM2)."""
+    p = Path(path)
+    pkl = _info_file(p)
+    if pkl is None:
+        raise DatasetError(f"{p}: no mmdetection3d .pkl here")
+    info = load_info(pkl)
+    samples = info.get("data_list") or []
+    first = samples[0] if samples and isinstance(samples[0], dict) else {}
+    images = first.get("images") if isinstance(first.get("images"), dict) else {}
+    return [
+        k
+        for k, v in images.items()
+        if isinstance(v, dict) and v.get("img_path") and v.get("lidar2cam") is not None
+    ]
+
+
 def read_mmdet3d(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read the samples of an mmdetection3d info file (see the module docstring).
 

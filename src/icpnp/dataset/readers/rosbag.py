@@ -160,6 +160,40 @@ def read_rosbag(path: str | os.PathLike[str], options: ReadOptions | None = None
     return Dataset(camera, frames, bag)
 
 
+def rosbag_cameras(path: str | os.PathLike[str], options: ReadOptions | None = None) -> list[str]:
+    """The bag's camera image topics (Image or CompressedImage, the mask topic left out): each
+    one a camera of a rig (``ReadOptions.image_topic``).
+
+    Raises:
+        DatasetError: rosbags missing, or an unreadable bag.
+    """
+    bag = Path(path)
+    opts = options or ReadOptions()
+    reader_cls, typestore, errors = _library(bag)
+    if bag.is_dir() and (bag / "metadata.yaml").is_file():
+        read_yaml(bag / "metadata.yaml")
+    check_bag(bag)
+    try:
+        with reader_cls([bag], default_typestore=typestore) as reader:
+            types = {name: info.msgtype for name, info in reader.topics.items() if info.msgtype}
+    except errors as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"{bag}: not a readable ROS bag ({first})") from err
+    return sorted(
+        t for t, ty in types.items() if ty in (IMAGE, COMPRESSED_IMAGE) and t != opts.mask_topic
+    )
+
+
+def camera_info_of(image_topic: str, info_topics: list[str]) -> str | None:
+    """The CameraInfo topic beside an image topic (``/cam/image_raw`` -> ``/cam/camera_info``):
+    the only one in its namespace, or None."""
+    space = image_topic.rstrip("/").rsplit("/", 1)[0]
+    if image_topic.endswith("/compressed"):  # /cam/image_raw/compressed
+        space = space.rsplit("/", 1)[0]
+    near = [t for t in info_topics if t.rstrip("/").rsplit("/", 1)[0] == space]
+    return near[0] if len(near) == 1 else None
+
+
 def _library(bag: Path) -> tuple[Any, Any, tuple[type[BaseException], ...]]:
     """The AnyReader class, the default typestore for this bag and the errors reading raises."""
     try:
@@ -235,7 +269,11 @@ def _choose_topics(reader: Any, opts: ReadOptions, bag: Path) -> _Topics:
     image = _topic(types, images, opts.image_topic, "image-topic", bag, exclude=(mask,))
     info = None
     if opts.camera is None:
-        info = _topic(types, (CAMERA_INFO,), opts.camera_info_topic, "camera-info-topic", bag)
+        infos = sorted(t for t, ty in types.items() if ty == CAMERA_INFO)
+        beside = camera_info_of(image, infos) if image and not opts.camera_info_topic else None
+        info = beside or _topic(
+            types, (CAMERA_INFO,), opts.camera_info_topic, "camera-info-topic", bag
+        )
         if info is None:
             raise DatasetError(
                 f"{bag}: no CameraInfo topic; give the intrinsics as a camera_info YAML (--camera)"

@@ -334,6 +334,17 @@ def sustech_calibration(
     return camera, orthonormalize_T(E)
 
 
+def sustech_cameras(path: Path) -> list[str]:
+    """The scene's cameras: ``camera/<cam>/`` folders with a ``calib/camera/<cam>.json``."""
+    if not (path / "camera").is_dir():
+        return []
+    return sorted(
+        p.name
+        for p in (path / "camera").iterdir()
+        if p.is_dir() and (path / "calib" / "camera" / f"{p.name}.json").is_file()
+    )
+
+
 def read_sustech(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read a SUSTechPOINTS scene for one camera (see the module docstring).
 

@@ -191,9 +191,17 @@ def to_icpnp_yaml(T_cam_lidar: Any, extra: dict[str, Any] | None = None) -> str:
 
 def to_ros1(T_cam_lidar: Any, frames: Frames | None = None) -> str:
     """A ``sh`` script of ROS 1 ``rosrun tf2_ros static_transform_publisher`` commands."""
-    edges = static_transforms(T_cam_lidar, frames)
+    return ros1_text(static_transforms(T_cam_lidar, frames))
+
+
+def _has_body(edges: list[StaticTransform]) -> bool:
+    return any(e.meaning.startswith("fixed REP 103") for e in edges)
+
+
+def ros1_text(edges: list[StaticTransform]) -> str:
+    """:func:`to_ros1` of any tf edges (a rig's: every camera's)."""
     out = ["#!/bin/sh\n# icpnp extrinsic as ROS 1 static transforms (tf2_ros)\n"]
-    out.append(_comments("# ", CONVENTION, STATIC_TF, BODY_NOTE if len(edges) > 1 else ()))
+    out.append(_comments("# ", CONVENTION, STATIC_TF, BODY_NOTE if _has_body(edges) else ()))
     out.append("# arguments: x y z qx qy qz qw frame_id child_frame_id (frame_id = parent)\n")
     for e in edges:
         xyz, quat, ypr = _pose_args(e.T_parent_child)
@@ -218,9 +226,13 @@ def _ros2_flags(xyz: str, rot: str, names: tuple[str, ...], e: StaticTransform) 
 
 def to_ros2(T_cam_lidar: Any, frames: Frames | None = None) -> str:
     """A ``sh`` script of ROS 2 (Humble and later) ``static_transform_publisher`` commands."""
-    edges = static_transforms(T_cam_lidar, frames)
+    return ros2_text(static_transforms(T_cam_lidar, frames))
+
+
+def ros2_text(edges: list[StaticTransform]) -> str:
+    """:func:`to_ros2` of any tf edges (a rig's: every camera's)."""
     out = ["#!/bin/sh\n# icpnp extrinsic as ROS 2 static transforms (tf2_ros, Humble and later)\n"]
-    out.append(_comments("# ", CONVENTION, STATIC_TF, BODY_NOTE if len(edges) > 1 else ()))
+    out.append(_comments("# ", CONVENTION, STATIC_TF, BODY_NOTE if _has_body(edges) else ()))
     cmd = "ros2 run tf2_ros static_transform_publisher"
     for e in edges:
         xyz, quat, ypr = _pose_args(e.T_parent_child)
@@ -248,14 +260,18 @@ def _joint_name(e: StaticTransform) -> str:
 
 def to_urdf(T_cam_lidar: Any, frames: Frames | None = None) -> str:
     """A URDF with the fixed joint(s) of the extrinsic (and bare links, so it parses alone)."""
-    edges = static_transforms(T_cam_lidar, frames)
+    return urdf_text(static_transforms(T_cam_lidar, frames))
+
+
+def urdf_text(edges: list[StaticTransform]) -> str:
+    """:func:`to_urdf` of any tf edges (a rig's: every camera's)."""
     notes = (
         "a fixed joint's <origin xyz rpy> is the pose of the child link in the parent link:",
         "p_parent = T p_child; xyz in metres; rpy in radians, fixed axes: roll about x, then",
         "pitch about y, then yaw about z, R = Rz(yaw) Ry(pitch) Rx(roll)",
         "paste the <joint> elements into your robot description (its links replace these)",
     )
-    body = BODY_NOTE if len(edges) > 1 else ()
+    body = BODY_NOTE if _has_body(edges) else ()
     # "--" may not appear inside an XML comment (frame names may hold it)
     text = _comments("  ", CONVENTION, notes, body, _tree_lines(edges)).replace("--", "- -")
     out = ['<?xml version="1.0"?>\n<robot name="icpnp_extrinsic">\n  <!--\n', text, "  -->\n"]
@@ -430,3 +446,60 @@ def write_all(
         atomic_write_text(Path(folder) / name, text)
         paths.append(Path(folder) / name)
     return paths
+
+
+# ------------------------------------------------------------------------------------- rigs
+RIG_TREE_FORMATS = {"ros1": ros1_text, "ros2": ros2_text, "urdf": urdf_text}
+"""Formats that hold a whole rig in one file (every camera's edges of one tf tree)."""
+
+
+def rig_frames(camera: str, lidar: str = "lidar", body: bool = False) -> Frames:
+    """The frames of one rig camera: ``<camera>_optical_frame`` (and ``<camera>_link`` with
+    ``body``) under the shared ``lidar`` frame (a bag topic's slashes become underscores)."""
+    key = re.sub(r"[^A-Za-z0-9_.-]+", "_", camera).strip("_") or "camera"
+    if body:
+        return Frames(lidar=lidar, camera=f"{key}_optical_frame", body=f"{key}_link")
+    return Frames(lidar=lidar, camera=f"{key}_optical_frame")
+
+
+def rig_text(
+    T_cam_lidar: dict[str, Any], fmt: str, lidar: str = "lidar", body: bool = False
+) -> str:
+    """One tf-tree file (ros1, ros2, urdf) with every camera of a rig under the lidar.
+
+    Raises:
+        ConfigError: a format that holds one camera per file, or a transform that is not rigid.
+    """
+    if fmt not in RIG_TREE_FORMATS:
+        raise ConfigError(
+            f"a rig in one {fmt} file is not possible: choose {', '.join(RIG_TREE_FORMATS)}, "
+            "or --to all --out FOLDER (one folder per camera)"
+        )
+    edges = [
+        e
+        for name, T in T_cam_lidar.items()
+        for e in static_transforms(T, rig_frames(name, lidar, body))
+    ]
+    return RIG_TREE_FORMATS[fmt](edges)
+
+
+def write_rig_all(
+    folder: str | os.PathLike[str],
+    T_cam_lidar: dict[str, Any],
+    lidar: str = "lidar",
+    body: bool = False,
+) -> list[Path]:
+    """Every format for a rig: the tf-tree formats once for the whole rig (``rig_<file>``), and
+    each camera's every format in ``folder/<camera>/``; all rendered before the first write."""
+    texts: dict[Path, str] = {}
+    out = Path(folder)
+    for fmt in RIG_TREE_FORMATS:
+        texts[out / f"rig_{FORMATS[fmt].filename}"] = rig_text(T_cam_lidar, fmt, lidar, body)
+    for name, T in T_cam_lidar.items():
+        frames = rig_frames(name, lidar, body)
+        sub = out / frames.camera.removesuffix("_optical_frame")
+        for f in FORMATS.values():
+            texts[sub / f.filename] = export_text(T, f.name, frames)
+    for path, text in texts.items():
+        atomic_write_text(path, text)
+    return list(texts)

@@ -19,6 +19,7 @@ from icpnp.cli import (  # noqa: F401  (registers the commands)
     export,
     formats,
     label,
+    rig,
     simulate,
 )
 from icpnp.cli._common import app, one_line_errors

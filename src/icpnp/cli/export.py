@@ -15,6 +15,68 @@ _FORMAT_HELP = "; ".join(f"{f.name}: {f.description}" for f in FORMATS.values())
 _TF = "Frames (ros1, ros2, urdf)"
 
 
+def _rig_source(result: Path) -> Path | None:
+    """RESULT's rig.yaml when it is a rig (a calibrate-rig folder, or its rig.yaml)."""
+    if (
+        result.is_dir()
+        and (result / "rig.yaml").is_file()
+        and not (result / "extrinsic.yaml").is_file()
+    ):
+        return result / "rig.yaml"
+    if result.is_file() and result.name == "rig.yaml":
+        return result
+    return None
+
+
+def _export_rig(
+    source: Path, to: str, out: Path | None, parent: str, lidar: str | None, child: str | None,
+    body: bool, optical: str | None,
+) -> None:  # fmt: skip
+    """Every camera of a rig: one tf tree (ros1, ros2, urdf), or with --to all a folder."""
+    from icpnp.export import rig_text, write_rig_all
+    from icpnp.pipeline_rig import read_rig_init
+
+    if parent != "lidar" or child is not None or optical is not None:
+        fail(
+            f"{source}: a rig's tf tree has the lidar at the top and names each camera's frames "
+            "<camera>_optical_frame (<camera>_link with --body-frame): --parent camera, "
+            "--child-frame and --optical-frame do not apply"
+        )
+    try:
+        Ts = read_rig_init(source)
+        _warn_if_rig_failed(source)
+        if out is None:
+            typer.echo(rig_text(Ts, to, lidar or "lidar", body), nl=False)
+            return
+        if to == "all":
+            paths = write_rig_all(out, Ts, lidar or "lidar", body)
+        else:
+            _check_not_source(out, source)
+            text = rig_text(Ts, to, lidar or "lidar", body)
+            from icpnp.dataset.files import atomic_write_text
+
+            atomic_write_text(out, text)
+            paths = [out]
+    except IcpnpError as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"{out}: cannot write ({err.strerror or err})")
+    for path in paths:
+        typer.echo(f"wrote {path}")
+
+
+def _warn_if_rig_failed(path: Path) -> None:
+    from icpnp.dataset.files import read_yaml
+
+    status = read_yaml(path).get("icpnp") or {}
+    cams = status.get("cameras") if isinstance(status, dict) else None
+    failed = [n for n, v in (cams or {}).items() if str(v).upper() == "FAIL"]
+    if failed:
+        typer.echo(
+            f"icpnp: warning: {path}: camera(s) {', '.join(failed)} failed their checks", err=True
+        )
+
+
 def _source(result: Path) -> Path:
     """The extrinsic YAML of RESULT (a file, or a calibration folder holding extrinsic.yaml)."""
     if result.is_dir():
@@ -73,7 +135,11 @@ def _check_not_source(out: Path, source: Path) -> None:
 @app.command()
 def export(
     result: Annotated[
-        Path, typer.Argument(help="Extrinsic YAML (OUTDIR/extrinsic.yaml) or the OUTDIR itself.")
+        Path,
+        typer.Argument(
+            help="Extrinsic YAML (OUTDIR/extrinsic.yaml) or the OUTDIR itself; a rig's "
+            "rig.yaml or calibrate-rig OUTDIR exports every camera."
+        ),
     ],
     to: Annotated[str, typer.Option("--to", help=f"Format, or 'all'. {_FORMAT_HELP}.")],
     out: Annotated[
@@ -134,6 +200,10 @@ def export(
         fail(f"unknown format {to!r}; choose from {', '.join(FORMATS)} or all")
     if to == "all" and out is None:
         fail("--to all writes one file per format: give the folder with --out")
+    rig = _rig_source(result)
+    if rig is not None:
+        _export_rig(rig, to, out, parent, parent_frame, child_frame, body_frame, optical_frame)
+        return
     frames = _frames(parent, parent_frame, child_frame, body_frame, optical_frame)
     source = _source(result)
     try:

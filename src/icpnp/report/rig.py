@@ -32,6 +32,8 @@ FloatArray = NDArray[np.float64]
 
 RIG_PICTURE = "rig.png"
 PICTURE_PX = 720
+MAX_MOUNT_M = 3.0
+"""Camera centres farther than this from the lidar do not set the picture's scale."""
 _BGR = {"PASS": (61, 128, 21), "WARN": (9, 83, 180), "FAIL": (28, 28, 185)}
 
 
@@ -60,7 +62,9 @@ def rig_picture(
             poses.append((rig.cameras[name].verdict, rig.cameras[name].T_cam_lidar))
         entries.append((name, ds.camera, poses))
     centres = [_frustum_lidar(c, T)[0][:2] for _, c, ps in entries for _, T in ps]
-    reach = max([float(np.abs(c).max()) for c in centres] + [0.3])
+    # cameras sit within a few metres of the lidar: a failed result farther off is drawn
+    # (cut at the border) but does not shrink the picture
+    reach = max([float(np.abs(c).max()) for c in centres if np.abs(c).max() < MAX_MOUNT_M] + [0.3])
     length_m = 2.5 * reach  # frustums long enough to read, the offsets still visible
     scale = 0.45 * size_px / (reach + length_m)
     img = np.full((size_px, size_px, 3), 255, np.uint8)

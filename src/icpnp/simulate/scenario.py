@@ -360,8 +360,9 @@ def simulate(
                     )
             if masks_v:
                 image = seen_v.image_bgr if config.images else None
+                own = {n: c for n, c in obj_clouds.items() if n in masks_v}
                 view_frames[v].append(
-                    Frame(stem, cloud, masks_v, image, timestamp_ns=k * 100_000_000)
+                    Frame(stem, cloud, masks_v, image, own, timestamp_ns=k * 100_000_000)
                 )
         labels[stem] = sc.instance
         T_world_lidar[stem] = T_wl

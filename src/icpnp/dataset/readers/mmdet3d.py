@@ -381,7 +381,9 @@ def mmdet3d_cameras(path: str | os.PathLike[str]) -> list[str]:
     info = load_info(pkl)
     samples = info.get("data_list") or []
     first = samples[0] if samples and isinstance(samples[0], dict) else {}
-    images = first.get("images") if isinstance(first.get("images"), dict) else {}
+    images = first.get("images")
+    if not isinstance(images, dict):
+        raise DatasetError(f"{pkl}: data_list[0] has no 'images' dict")
     return [
         k
         for k, v in images.items()

@@ -10,6 +10,11 @@ its own, as ``icpnp calibrate-rig --boxes``):
   file is its own), so every camera is calibrated alone;
 - ``nuscenes``: the six cameras of one mmdetection3d nuScenes sample (one sweep); no link.
 
+``--reference-links`` gives the rigs without a known link (SUSTech, nuScenes) links from their
+references' relative poses, as a rig's CAD would give them: it says what the joint solve makes
+of a rig whose cameras are weak one by one, and it is NOT a calibration of the links (they come
+from the references; only the rig's one pose to the lidar is estimated then).
+
 Start: the nominal axes of each camera, the axis-aligned mounting nearest its reference (which
 way the camera faces, no offset: what a user knows of a rig), from the default start. Errors
 are against each set's reference (an estimate itself: SUSTech's right camera is visibly off).
@@ -30,11 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
+from icpnp.dataset.links import links_from_references
 from icpnp.dataset.rigs import camera_folder_name, load_rig
 from icpnp.dataset.types import ReadOptions
 from icpnp.geometry import pose_error, rotation_angle_deg
 from icpnp.methods.initialization import mounting_names, mounting_rotation
 from icpnp.rig import calibrate_rig
+from icpnp.verdict import FAIL
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
@@ -80,7 +87,7 @@ def nominal_mounting(T_ref: np.ndarray) -> str:
     )
 
 
-def run(name: str, box_masks: bool) -> list[str]:
+def run(name: str, box_masks: bool, reference_links: bool = False) -> list[str]:
     path, files, stereo = RIGS[name]
     with tempfile.TemporaryDirectory() as tmp:
         for cam, f in files.items():  # a camera whose file holds no box: the source's own
@@ -92,6 +99,8 @@ def run(name: str, box_masks: bool) -> list[str]:
     refs = data.references
     mountings = {n: nominal_mounting(T) for n, T in refs.items() if T is not None}
     links = data.stereo_links if stereo else []
+    if reference_links and not links:  # a CAD's camera-to-camera poses, emulated (see above)
+        links = links_from_references(refs, 0.05, 0.002, "the references' relative poses")
     rig = calibrate_rig(data.datasets, links, mounting=mountings)
     rows = []
     for cam in files:
@@ -106,7 +115,10 @@ def run(name: str, box_masks: bool) -> list[str]:
             e = pose_error(r.T_cam_lidar, T_ref)
             cells.append(f"{e.rotation_deg:.2f} deg / {100 * e.translation_m:.1f} cm {r.verdict}")
         r = rig.cameras.get(cam)
-        why = (r.verdict_reasons or [""])[0] if r is not None else rig.errors.get(cam, "")
+        if r is not None:  # every failed check's code: the reason in short
+            why = ", ".join(dict.fromkeys(c.code for c in r.checks if c.level == FAIL))
+        else:
+            why = rig.errors.get(cam, "")
         joint = cells[1] if links else "(no link)"
         rows.append(
             f"| {name} | {cam} | {mountings.get(cam)} | {boxes} | {cells[0]} | {joint} | "
@@ -124,6 +136,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rigs", nargs="+", default=list(RIGS), choices=list(RIGS))
     ap.add_argument("--box-masks", action="store_true", help="GrabCut masks of the boxes")
+    ap.add_argument(
+        "--reference-links",
+        action="store_true",
+        help="rigs without a known link get the references' relative poses as links",
+    )
     a = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     if not DATA.is_dir():
@@ -131,7 +148,7 @@ def main() -> None:
     print("| rig | camera | start | observations | camera by camera | joint | first reason |")
     print("|---|---|---|---|---|---|---|")
     for name in a.rigs:
-        for row in run(name, a.box_masks):
+        for row in run(name, a.box_masks, a.reference_links):
             print(row, flush=True)
 
 

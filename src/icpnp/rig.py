@@ -219,6 +219,7 @@ def _joint_lm(
     robust: Any,
     names: list[str],
     cfg: CalibrationConfig,
+    max_iterations: int | None = None,
 ) -> tuple[dict[str, FloatArray], float, int, bool]:
     """Robust Levenberg-Marquardt on every camera's left perturbation at once (the same steps
     as :func:`icpnp.methods.lm.levenberg_marquardt`, over 6n parameters)."""
@@ -226,7 +227,8 @@ def _joint_lm(
     cost, H, g = _evaluate(problems, Ts, links, robust, names, True)
     assert H is not None and g is not None
     lam, it, converged = 1e-3, 0, False
-    for it in range(1, cfg.solver.max_iterations + 1):  # noqa: B007 (the count is returned)
+    limit = cfg.solver.max_iterations if max_iterations is None else max_iterations
+    for it in range(1, limit + 1):  # noqa: B007 (the count is returned)
         improved, small = False, False
         for _ in range(10):
             A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
@@ -266,9 +268,12 @@ def _starts(
     members: list[Member],
     own: dict[str, FloatArray],
     links: Sequence[CameraLink],
+    initial: dict[str, FloatArray] | None = None,
 ) -> dict[str, dict[str, FloatArray]]:
     """Candidate starts: the cameras' own results (a camera without one: carried from the first
-    camera that has one), and each own result carried to every camera through the links."""
+    camera that has one), each own result carried to every camera through the links, and each
+    camera's initial guess carried likewise (``initial``: when every camera failed alone, the
+    rig's pooled observations may still tell from there)."""
     names = [m.name for m in members]
     anchors = [n for n in names if n in own]
     out: dict[str, dict[str, FloatArray]] = {}
@@ -276,6 +281,8 @@ def _starts(
     out["own"] = {n: own[n] if n in own else carried[anchors[0]][n] for n in names}
     for a in anchors:
         out[f"from {a}"] = carried[a]
+    for a, T in (initial or {}).items():
+        out[f"from {a}'s initial guess"] = propagate(a, T, names, links)
     return out
 
 
@@ -284,6 +291,7 @@ def solve_joint(
     own: dict[str, FloatArray],
     links: Sequence[CameraLink],
     cfg: CalibrationConfig,
+    initial: dict[str, FloatArray] | None = None,
 ) -> JointSolution:
     """Every linked camera's extrinsic at once (see the module docstring).
 
@@ -291,6 +299,7 @@ def solve_joint(
         members: the cameras of one link group (at least one with observations).
         own: camera name -> its own result (cameras without one are started from the links).
         links: the links among the members.
+        initial: camera name -> its initial guess, carried to the others as more starts.
         cfg: the objective, solver and rig sections are read.
     Raises:
         CalibrationError: no member has observations, or the links leave a member unreached.
@@ -298,17 +307,24 @@ def solve_joint(
     names = [m.name for m in members]
     if not any(m.observations for m in members) or not any(n in own for n in names):
         raise CalibrationError(f"cameras {', '.join(names)}: none has observations of its own")
-    starts = _starts(members, own, links)
+    starts = _starts(members, own, links, initial)
     missing = [n for n in names if any(n not in s for s in starts.values())]
     if missing:
         raise CalibrationError(f"cameras {', '.join(missing)}: no link reaches them")
     coarse, fine = coarse_kernel(cfg.objective), fine_kernel(cfg.objective)
-    scores = {}
-    for label, Ts in starts.items():  # scored like the default method scores its candidates
-        scores[label] = _evaluate(_problems(members, Ts, True), Ts, links, coarse, names, False)[0]
+    # the default method's coarse stage from every start (with coverage), then scored alike
+    scores, ends, iterations = {}, {}, 0
+    for label, T0 in starts.items():
+        T1, _, it, _ = _joint_lm(
+            _problems(members, T0, True), T0, links, coarse, names, cfg,
+            cfg.default.coarse_iterations,
+        )  # fmt: skip
+        iterations += it
+        ends[label] = T1
+        scores[label] = _evaluate(_problems(members, T1, True), T1, links, coarse, names, False)[0]
     best = min(scores, key=lambda k: scores[k])
-    Ts = starts[best]
-    iterations, converged = 0, True
+    Ts = ends[best]
+    converged = True
     for robust in (coarse, fine, fine):  # each stage's sampling errors at its start
         Ts, cost, it, ok = _joint_lm(_problems(members, Ts), Ts, links, robust, names, cfg)
         iterations, converged = iterations + it, ok
@@ -471,6 +487,14 @@ def calibrate_rig(
                                               method, say)  # fmt: skip
             say(f"joint solve of {', '.join(group)}")
             _solve_group(rig, group, datasets, used, errors, cfg, method, notes)
+            if _restart_again(group, own, rig, used):  # every camera failed alone, the rig not
+                joint = {n: rig.cameras[n] for n in group if n in used}
+                seen = {n: used[n][1] for n in joint}
+                again, more = _restart_from_links(group, datasets, joint, seen, errors, links,
+                                                  cfg, method, say)  # fmt: skip
+                if any(again[n][0] is not joint.get(n) for n in again):
+                    notes = {n: notes.get(n, []) + more.get(n, []) for n in group}
+                    _solve_group(rig, group, datasets, again, errors, cfg, method, notes)
             rig.timings_s[f"joint {'+'.join(group)}"] = time.perf_counter() - t0
     rig.errors = {n: e for n, e in errors.items() if n not in rig.cameras}
     return rig
@@ -485,6 +509,19 @@ def _anchor(group: list[str], own: dict[str, CalibrationResult]) -> str | None:
     if not have:
         return None
     return min(have, key=lambda n: (_RANK[own[n].verdict], max(own[n].uncertainty.sigma_rpy_deg)))
+
+
+def _restart_again(
+    group: list[str],
+    own: dict[str, CalibrationResult],
+    rig: RigResult,
+    used: dict[str, tuple[CalibrationResult, list[Observation]]],
+) -> bool:
+    """A second round of restarts, from the joint result: when no camera passed alone (the
+    first round had no anchor), a camera passes in the rig and another still fails."""
+    alone_ok = any(own[n].verdict != "FAIL" for n in group if n in own)
+    joint = [rig.cameras[n].verdict for n in group if n in used and n in rig.cameras]
+    return not alone_ok and "FAIL" in joint and any(v != "FAIL" for v in joint)
 
 
 def _restart_from_links(
@@ -570,8 +607,9 @@ def _solve_group(
     ]
     base_of = {n: used[n][0] for n in used}
     own_T = {n: base_of[n].T_cam_lidar for n in group if n in base_of}
+    initial = {n: base_of[n].T_init for n in own_T if base_of[n].verdict == "FAIL"}
     try:
-        joint = solve_joint(members, own_T, links, cfg)
+        joint = solve_joint(members, own_T, links, cfg, initial)
     except CalibrationError as err:
         for n in group:
             errors.setdefault(n, str(err))
@@ -593,6 +631,18 @@ def _solve_group(
         )  # fmt: skip
         result.checks = notes.get(m.name, []) + result.checks
         rig.cameras[m.name] = result
+    observed = [m.name for m in members if m.name in base_of]
+    if all(rig.cameras[n].verdict == "FAIL" for n in observed):
+        for m in members:  # carried from cameras that all failed: no better than they are
+            if m.name not in base_of:
+                rig.cameras[m.name].checks.append(
+                    Check(
+                        "rig-only",
+                        FAIL,
+                        f"{m.name}: carried from camera(s) {', '.join(observed)}, and every one "
+                        "of them failed",
+                    )
+                )
 
 
 def _member_result(
@@ -713,7 +763,12 @@ def _rig_checks(
             f"{name} alone: {d.rotation_deg:.3f} deg / {100 * d.translation_m:.2f} cm from the "
             f"rig's result ({sig:.1f} sigmas)"
         )
-        bad = sig > cfg.rig.max_own_disagreement and base.verdict != "FAIL"
+        # and far enough to matter: the sigmas of two cameras' fusion count shared model
+        # errors (a common mask habit) as independent, so sigmas alone flag healthy rigs
+        far = d.rotation_deg > cfg.rig.restart_rotation_deg or (
+            d.translation_m > cfg.rig.restart_translation_m
+        )
+        bad = sig > cfg.rig.max_own_disagreement and far and base.verdict != "FAIL"
         out.append(
             Check(
                 "own-disagrees" if bad else "rig-own",

@@ -385,7 +385,8 @@ class RigConfig(Section):
     """See ``restart_rotation_deg``, metres."""
     max_own_disagreement: PosFloat = 4.0
     """A camera's own result may differ from the joint one by this many sigmas (both
-    uncertainties combined) before the rig says so (WARN)."""
+    uncertainties combined), or by less than the restart distances, before the rig says so
+    (WARN: the camera's own observations and the rig disagree)."""
 
 
 @dataclass(frozen=True)

@@ -137,7 +137,8 @@ def _row(name: str, rig: RigResult, ds: Dataset, folder: str) -> str:
         f"<td>{' '.join(f'{v:+.3f}' for v in pos)}</td>"
         f"<td>{' '.join(f'{v:.3f}' for v in s.sigma_rpy_deg)}° · "
         f"{' '.join(f'{100 * v:.1f}' for v in s.sigma_xyz_m)} cm</td>"
-        f"<td>{escape(alone)}</td><td>{escape(ref)}</td><td>{reasons}</td></tr>"
+        f"<td>{escape(alone)}</td><td>{escape(ref)}</td>"
+        f"<td style='max-width:420px;white-space:normal;text-align:left'>{reasons}</td></tr>"
     )
 
 

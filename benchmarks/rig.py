@@ -92,7 +92,8 @@ def trial(args: tuple[int, int]) -> list[tuple[str, str, float, float, str]]:
 def _stats(v: list[float]) -> str:
     a = np.asarray(v, float)
     a = np.where(np.isfinite(a), a, np.inf)
-    return f"{np.median(a):.2f} ({np.percentile(a, 90):.2f})"
+    # "nearest": a trial without a result (inf) stays inf instead of turning the value to nan
+    return f"{np.median(a):.2f} ({np.percentile(a, 90, method='nearest'):.2f})"
 
 
 def main() -> None:

@@ -245,6 +245,11 @@ def test_calibrate_rig_cli_writes_every_camera_and_exports_them(tmp_path: Path) 
     assert "image_03/report.html" in html and "Top view" in html
     # the rig file reads back as links and as initial guesses
     assert len(read_links(out / "rig.yaml", 0.05, 0.002)) == 1
+    from icpnp.pipeline_rig import read_rig_init
+
+    inits = read_rig_init(out / "rig.yaml")
+    assert set(inits) == {"image_02", "image_03"}
+    assert np.allclose(inits["image_03"], doc["cameras"]["image_03"]["T_cam_lidar"])
     # exports: one tf tree with both cameras; --to all a folder per camera
     res = CliRunner().invoke(app, ["export", str(out), "--to", "ros2"])
     assert res.exit_code == 0, res.output
@@ -317,6 +322,12 @@ def test_rosbag_lists_its_image_topics(tmp_path: Path) -> None:
 
     without_masks = rosbag_cameras(bag, ReadOptions(mask_topic="/camera/mask"))
     assert without_masks == ["/camera/color/image_raw", "/camera2/image_raw"]
+    # each image topic is a camera of the rig, with the bag's one CameraInfo
+    rig = load_rig(bag, without_masks, options=ReadOptions(mask_topic="/camera/mask"))
+    assert list(rig.datasets) == without_masks
+    assert all(len(d.frames) == 2 for d in rig.datasets.values())
+    with pytest.raises(DatasetError, match="no camera '/nope'"):
+        load_rig(bag, ["/nope"])
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is not here")

@@ -27,6 +27,7 @@ import yaml
 
 from icpnp import __version__
 from icpnp.config import CalibrationConfig, load_config, override
+from icpnp.dataset import reader_of
 from icpnp.dataset.extrinsic import extrinsic_from_dict, extrinsic_to_dict
 from icpnp.dataset.files import atomic_write_text, check_output_folder, read_yaml
 from icpnp.dataset.links import CameraLink, read_links
@@ -107,19 +108,36 @@ def rig_document(rig: RigResult, folders: dict[str, str]) -> dict[str, Any]:
     }
 
 
-def _links(
-    given: str | os.PathLike[str] | None, data: RigData, cfg: CalibrationConfig, source: Path
-) -> list[CameraLink]:
+def _given_links(
+    given: str | os.PathLike[str] | None,
+    source: Path,
+    dataset_format: str | None,
+    cfg: CalibrationConfig,
+) -> list[CameraLink] | None:
+    """The links of a links file, or None for ``dataset`` (taken from the source once read),
+    checked before any camera is read."""
     if given is None:
         return []
     if str(given) == DATASET_LINKS:
-        if not data.stereo_links:
+        reader = reader_of(source, dataset_format)
+        if not reader.stereo_links:
             raise ConfigError(
-                f"{source}: --links {DATASET_LINKS}: a {data.reader} source has no "
+                f"{source}: --links {DATASET_LINKS}: a {reader.name} source has no "
                 "camera-to-camera calibration of its own (give a links file)"
             )
-        return data.stereo_links
+        return None
     return read_links(given, cfg.rig.link_sigma_rotation_deg, cfg.rig.link_sigma_translation_m)
+
+
+def _rig_links(links: list[CameraLink] | None, data: RigData, source: Path) -> list[CameraLink]:
+    if links is not None:
+        return links
+    if not data.stereo_links:
+        raise DatasetError(
+            f"{source}: --links {DATASET_LINKS}: the cameras read carry no reference extrinsic "
+            "to take the camera-to-camera calibration from"
+        )
+    return data.stereo_links
 
 
 def run_rig_calibration(
@@ -162,6 +180,7 @@ def run_rig_calibration(
         except ConfigError as err:
             raise ConfigError(f"--set {str(err).removeprefix('config.')}") from None
     T_init = read_rig_init(init) if init is not None else {}
+    given_links = _given_links(links, Path(data), dataset_format, config)
     say = progress or (lambda stage: None)
     say(f"reading {data}")
     rig_data = load_rig(
@@ -175,7 +194,7 @@ def run_rig_calibration(
         link_sigma_translation_m=config.rig.link_sigma_translation_m,
     )
     T_init = {n: T for n, T in T_init.items() if n in rig_data.datasets}
-    chosen_links = _links(links, rig_data, config, Path(data))
+    chosen_links = _rig_links(given_links, rig_data, Path(data))
     t_read = time.perf_counter() - t0
     rig = calibrate_rig(
         rig_data.datasets,

@@ -359,3 +359,27 @@ def test_real_rigs_read_every_camera() -> None:
     # KITTI's rectified colour camera sits 6 cm to the right of the grey one (its P_rect_02)
     assert link.to == "image_02" and link.T_to_from[0, 3] == pytest.approx(0.06, abs=0.01)
     assert np.allclose(link.T_to_from[:3, :3], np.eye(3), atol=1e-9)
+
+
+def test_when_every_camera_fails_alone_their_objects_are_taken_before_their_own_refinement(
+    stereo: tuple,
+) -> None:
+    from icpnp.calibrate import calibrate_observed
+    from icpnp.rig import _restart_from_links
+    from icpnp.verdict import FAIL, Check
+
+    _, datasets, _, inits = stereo
+    own, observed = {}, {}
+    for n, ds in datasets.items():
+        result, obs = calibrate_observed(ds, inits[n])
+        # as if it had failed alone (a wrong minimum of a weak camera)
+        own[n] = dataclasses.replace(result, checks=[*result.checks, Check("x", FAIL, "x")])
+        observed[n] = obs
+    link = CameraLink("right", "left", T_RIGHT_LEFT)
+    cfg = CalibrationConfig()
+    used, notes = _restart_from_links(
+        ["left", "right"], datasets, own, observed, {}, [link], cfg, "default", lambda s: None
+    )
+    for n in ("left", "right"):
+        assert used[n][0] is not own[n]  # calibrated again, without its own refinement
+        assert any("every camera failed alone" in c.message for c in notes[n])

@@ -28,6 +28,7 @@ and ``own-disagrees`` (the camera alone gives a different extrinsic than the rig
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections import deque
@@ -524,6 +525,41 @@ def _restart_again(
     return not alone_ok and "FAIL" in joint and any(v != "FAIL" for v in joint)
 
 
+def _unrefined(
+    group: list[str],
+    datasets: dict[str, Dataset],
+    own: dict[str, CalibrationResult],
+    used: dict[str, tuple[CalibrationResult, list[Observation]]],
+    notes: dict[str, list[Check]],
+    cfg: CalibrationConfig,
+    method: str,
+    say: Callable[[str], None],
+) -> dict[str, tuple[CalibrationResult, list[Observation]]]:
+    """No camera passed alone: each one's objects as its extraction found them from its own
+    start, not as its own (failed) result re-selected them, so that the pooled observations are
+    the same objects the links tie together."""
+    plain = dataclasses.replace(cfg, extraction=dataclasses.replace(cfg.extraction, refine=False))
+    out = dict(used)
+    for n in group:
+        if n not in own or not cfg.extraction.refine:
+            continue
+        say(f"{n}: its objects as found from its start (every camera failed alone)")
+        try:
+            out[n] = calibrate_observed(datasets[n], own[n].T_init, method, config=plain)
+        except CalibrationError as err:
+            notes[n].append(Check("rig-restart", INFO, f"{n}: without refinement: {err}"))
+            continue
+        notes[n].append(
+            Check(
+                "rig-restart",
+                INFO,
+                f"{n}: every camera failed alone: its objects as found from its start (before "
+                "its own result re-selected them) go into the joint solve",
+            )
+        )
+    return out
+
+
 def _restart_from_links(
     group: list[str],
     datasets: dict[str, Dataset],
@@ -542,8 +578,10 @@ def _restart_from_links(
     used = {n: (own[n], observed[n]) for n in group if n in own}
     notes: dict[str, list[Check]] = {n: [] for n in group}
     anchor = _anchor(group, own)
-    if anchor is None or own[anchor].verdict == "FAIL":
+    if anchor is None:
         return used, notes
+    if own[anchor].verdict == "FAIL":
+        return _unrefined(group, datasets, own, used, notes, cfg, method, say), notes
     group_links = [k for k in links if k.to in group and k.from_ in group]
     carried = propagate(anchor, own[anchor].T_cam_lidar, group, group_links)
     for n in group:

@@ -7,7 +7,7 @@ target seen in 6 frames spread over 5-10 m:
 - ``right``: a stereo partner 0.54 m to the right of ``left`` (KITTI's baseline), the link
   ``T_right_left`` known (the stereo calibration) and used; it is the weak camera: only its
   first ``--weak-frames`` frames have masks (a camera whose segmenter found the target rarely);
-- ``side``: turned 35 deg to the left, no link (it shares only the lidar): calibrated alone in
+- ``side``: turned 35 deg to the right, no link (it shares only the lidar): calibrated alone in
   both runs.
 
 Every camera starts from the scenario's initial guess (45 deg off in roll, pitch and yaw,
@@ -42,7 +42,8 @@ BASELINE_M = 0.54
 T_RIGHT_LEFT = make_T(np.eye(3), [-BASELINE_M, 0.0, 0.0])
 """Right camera of a stereo pair: its optical centre 0.54 m along the left one's +x."""
 T_SIDE_LEFT = make_T(R_from_rpy_deg([0.0, -35.0, 0.0]), [0.1, 0.0, -0.1])
-"""Turned 35 deg to the left (about the optical y axis, which points down)."""
+"""Turned 35 deg to the right (about the optical y axis, which points down: its optical axis
+is (0.57, 0, 0.82) in the left camera's frame, x to the right)."""
 SCENE = ScenarioConfig(
     object="car",
     n_frames=6,

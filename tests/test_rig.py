@@ -188,8 +188,9 @@ def test_a_wrong_link_is_reported_and_a_camera_without_observations_takes_the_li
     full = {"left": datasets["left"], "right": right.dataset}
     wrong = CameraLink("right", "left", make_T(np.eye(3), [-0.74, 0.0, 0.0]), 0.05, 0.002)
     rig = calibrate_rig(full, [wrong], inits)
-    codes = {c.code for c in rig.cameras["right"].checks}
-    assert "link-strained" in codes and rig.cameras["right"].verdict != "PASS"
+    for cam in ("left", "right"):  # both cameras of a contradicted link are told, and fail
+        r = rig.cameras[cam]
+        assert "link-strained" in {c.code for c in r.checks} and r.verdict == "FAIL", cam
     # no observation of its own: the rig carries the left camera's result through the link
     empty = {"left": datasets["left"], "right": dataclasses.replace(right.dataset, frames=[])}
     rig = calibrate_rig(empty, [CameraLink("right", "left", T_RIGHT_LEFT)], inits)
@@ -260,6 +261,21 @@ def test_calibrate_rig_cli_writes_every_camera_and_exports_them(tmp_path: Path) 
     assert (tmp_path / "x" / "image_03" / "calib_velo_to_cam.txt").is_file()
     res = CliRunner().invoke(app, ["export", str(out), "--to", "kitti"])
     assert res.exit_code == 2 and "--to all" in res.output
+    # each camera's icpnp export keeps its verdict; never written over the rig's own results
+    exported = yaml.safe_load((tmp_path / "x" / "image_03" / "extrinsic.yaml").read_text())
+    assert exported["icpnp"]["verdict"] == doc["cameras"]["image_03"]["verdict"]
+    kept = (out / "image_02" / "extrinsic.yaml").read_text()
+    res = CliRunner().invoke(app, ["export", str(out), "--to", "all", "-o", str(out)])
+    assert res.exit_code == 2 and (out / "image_02" / "extrinsic.yaml").read_text() == kept
+    res = CliRunner().invoke(app, ["calibrate-rig", str(drive), "--list"])
+    assert res.exit_code == 0 and "image_03" in res.output
+    bad_rig = tmp_path / "bad" / "rig.yaml"
+    bad_rig.parent.mkdir()
+    bad_rig.write_text(
+        (out / "rig.yaml").read_text().replace("cameras:", "cameras: [1]\nother:", 1)
+    )
+    res = CliRunner().invoke(app, ["export", str(bad_rig), "--to", "urdf"])
+    assert res.exit_code == 2 and "Traceback" not in res.output
     # bad input: one line, exit 2, nothing written over the good rig
     before = (out / "rig.yaml").read_text()
     for bad, why in (
@@ -269,6 +285,38 @@ def test_calibrate_rig_cli_writes_every_camera_and_exports_them(tmp_path: Path) 
         res = CliRunner().invoke(app, ["calibrate-rig", str(drive), *bad, "-o", str(out)])
         assert res.exit_code == 2 and why in res.output and "Traceback" not in res.output
     assert (out / "rig.yaml").read_text() == before
+    # a camera folder that cannot be written is found before any camera's results change
+    spoilt = tmp_path / "spoilt"
+    import shutil
+
+    shutil.copytree(out, spoilt)
+    shutil.rmtree(spoilt / "image_03")
+    (spoilt / "image_03").write_text("not a folder")
+    good = (spoilt / "image_02" / "extrinsic.yaml").read_text()
+    res = CliRunner().invoke(
+        app, [*args, "--masks", str(masks), "-o", str(spoilt), "--force", "--no-report"]
+    )
+    assert res.exit_code == 2 and "image_03" in res.output
+    assert (spoilt / "image_02" / "extrinsic.yaml").read_text() == good
+    # a run without its report removes the earlier one (it would describe another rig)
+    res = CliRunner().invoke(app, [*args, "--masks", str(masks), "-o", str(out), "--no-report"])
+    assert res.exit_code in (0, 1) and not (out / "report.html").exists()
+    assert not (out / "rig.png").exists()
+
+
+def test_a_fail_rig_never_replaces_good_camera_results(tmp_path: Path) -> None:
+    from icpnp.pipeline_rig import camera_folders, rig_results_folder
+
+    (tmp_path / "cam").mkdir()
+    (tmp_path / "cam" / "extrinsic.yaml").write_text("icpnp: {verdict: WARN}\n")
+    assert rig_results_folder(tmp_path, "FAIL", False, ["cam"]) == tmp_path / "failed"
+    assert rig_results_folder(tmp_path, "FAIL", True, ["cam"]) == tmp_path
+    assert rig_results_folder(tmp_path, "WARN", False, ["cam"]) == tmp_path
+    assert rig_results_folder(tmp_path, "FAIL", False, ["other"]) == tmp_path
+    with pytest.raises(ConfigError, match="failed"):
+        camera_folders(["failed"])
+    with pytest.raises(ConfigError, match="cam_a"):
+        camera_folders(["/cam/a", "cam_a"])
 
 
 def test_single_camera_sources_are_not_rigs(tmp_path: Path) -> None:
@@ -356,7 +404,8 @@ def test_real_rigs_read_every_camera() -> None:
     assert set(fronts.values()) == {1600}
     kitti = load_rig(DATA / "kitti-raw-0926-0009/2011_09_26/2011_09_26_drive_0009_sync")
     (link,) = kitti.stereo_links
-    # KITTI's rectified colour camera sits 6 cm to the right of the grey one (its P_rect_02)
+    # KITTI's rectified colour camera sits 6 cm to the left of the grey one (P_rect_02: the
+    # grey camera's origin is at +6 cm in the colour camera's frame)
     assert link.to == "image_02" and link.T_to_from[0, 3] == pytest.approx(0.06, abs=0.01)
     assert np.allclose(link.T_to_from[:3, :3], np.eye(3), atol=1e-9)
 

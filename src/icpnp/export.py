@@ -470,6 +470,9 @@ def rig_text(
     Raises:
         ConfigError: a format that holds one camera per file, or a transform that is not rigid.
     """
+    keys = [rig_frames(n).camera for n in T_cam_lidar]
+    if len(set(keys)) != len(keys):
+        raise ConfigError(f"camera names {', '.join(map(repr, T_cam_lidar))} share frame names")
     if fmt not in RIG_TREE_FORMATS:
         raise ConfigError(
             f"a rig in one {fmt} file is not possible: choose {', '.join(RIG_TREE_FORMATS)}, "
@@ -488,9 +491,11 @@ def write_rig_all(
     T_cam_lidar: dict[str, Any],
     lidar: str = "lidar",
     body: bool = False,
+    extras: dict[str, dict[str, Any]] | None = None,
 ) -> list[Path]:
     """Every format for a rig: the tf-tree formats once for the whole rig (``rig_<file>``), and
-    each camera's every format in ``folder/<camera>/``; all rendered before the first write."""
+    each camera's every format in ``folder/<camera>/`` (``extras``: camera -> the keys its
+    icpnp YAML carries, e.g. its verdict); all rendered before the first write."""
     texts: dict[Path, str] = {}
     out = Path(folder)
     for fmt in RIG_TREE_FORMATS:
@@ -499,7 +504,7 @@ def write_rig_all(
         frames = rig_frames(name, lidar, body)
         sub = out / frames.camera.removesuffix("_optical_frame")
         for f in FORMATS.values():
-            texts[sub / f.filename] = export_text(T, f.name, frames)
+            texts[sub / f.filename] = export_text(T, f.name, frames, (extras or {}).get(name))
     for path, text in texts.items():
         atomic_write_text(path, text)
     return list(texts)

@@ -49,20 +49,47 @@ DATASET_LINKS = "dataset"
 """``--links`` value: use the source's own camera-to-camera calibration (KITTI)."""
 
 
-def rig_results_folder(out_dir: str | os.PathLike[str], verdict: str, force: bool) -> Path:
-    """``out_dir``, or ``out_dir/failed`` for a FAIL rig when ``out_dir/rig.yaml`` holds a
-    PASS or WARN one (and not ``force``)."""
-    out = Path(out_dir)
-    previous = out / RIG_FILE
-    if verdict != "FAIL" or force or not previous.is_file():
-        return out
+def _earlier_verdict(path: Path) -> object:
+    """The ``icpnp.verdict`` of an earlier rig.yaml or extrinsic.yaml (None: none readable)."""
+    if not path.is_file():
+        return None
     try:
-        doc = read_yaml(previous)
+        doc = read_yaml(path)
     except DatasetError:
-        return out
+        return None
     status = doc.get("icpnp") if isinstance(doc, dict) else None
-    earlier = status.get("verdict") if isinstance(status, dict) else None
-    return out / FAILED_FOLDER if earlier in ("PASS", "WARN") else out
+    return status.get("verdict") if isinstance(status, dict) else None
+
+
+def rig_results_folder(
+    out_dir: str | os.PathLike[str], verdict: str, force: bool, folders: Sequence[str] = ()
+) -> Path:
+    """``out_dir``, or ``out_dir/failed`` for a FAIL rig when ``out_dir`` holds a good result
+    (and not ``force``): a PASS or WARN ``rig.yaml``, or a PASS or WARN
+    ``<camera>/extrinsic.yaml`` of one of the rig's camera ``folders`` (an earlier rig, or an
+    earlier ``icpnp calibrate --out OUT/<camera>``)."""
+    out = Path(out_dir)
+    if verdict != "FAIL" or force:
+        return out
+    earlier = [_earlier_verdict(out / RIG_FILE)]
+    earlier += [_earlier_verdict(out / f / "extrinsic.yaml") for f in folders]
+    return out / FAILED_FOLDER if any(v in ("PASS", "WARN") for v in earlier) else out
+
+
+def camera_folders(cameras: Sequence[str]) -> dict[str, str]:
+    """camera name -> its results subfolder.
+
+    Raises:
+        ConfigError: two cameras would share a folder, or one would be ``failed/``.
+    """
+    folders = {n: camera_folder_name(n) for n in cameras}
+    seen: dict[str, str] = {}
+    for name, f in folders.items():
+        if f == FAILED_FOLDER or f in seen:
+            other = f"camera {seen[f]!r}" if f in seen else "the folder of FAIL results"
+            raise ConfigError(f"cameras: {name!r} would be written to {f}/, as {other}")
+        seen[f] = name
+    return folders
 
 
 def read_rig_init(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -134,8 +161,8 @@ def _rig_links(links: list[CameraLink] | None, data: RigData, source: Path) -> l
         return links
     if not data.stereo_links:
         raise DatasetError(
-            f"{source}: --links {DATASET_LINKS}: the cameras read carry no reference extrinsic "
-            "to take the camera-to-camera calibration from"
+            f"{source}: --links {DATASET_LINKS}: fewer than two of the cameras read carry the "
+            "calibration to take a camera-to-camera link from"
         )
     return data.stereo_links
 
@@ -195,6 +222,10 @@ def run_rig_calibration(
     )
     T_init = {n: T for n, T in T_init.items() if n in rig_data.datasets}
     chosen_links = _rig_links(given_links, rig_data, Path(data))
+    folders = camera_folders(list(rig_data.datasets))
+    for where in (Path(out_dir), Path(out_dir) / FAILED_FOLDER):  # before any calibration
+        for f in folders.values():
+            check_output_folder(where / f, RESULT_NAMES, [g for g in given if g])
     t_read = time.perf_counter() - t0
     rig = calibrate_rig(
         rig_data.datasets,
@@ -207,7 +238,7 @@ def run_rig_calibration(
         progress=progress,
     )
     rig.timings_s = {"read": t_read, **rig.timings_s}
-    target = rig_results_folder(out_dir, rig.verdict, force)
+    target = rig_results_folder(out_dir, rig.verdict, force, list(folders.values()))
     if target != Path(out_dir):
         log.warning(
             "%s holds a good rig of an earlier run; this FAIL rig went to %s (--force writes it "
@@ -215,13 +246,11 @@ def run_rig_calibration(
             Path(out_dir) / RIG_FILE,
             target,
         )
-    folders = {n: camera_folder_name(n) for n in rig_data.datasets}
     inputs = {"data": str(data), "links": str(links) if links else None, "method": method}
     for name, result in rig.cameras.items():
         ds = rig_data.datasets[name]
         cam_inputs = {**inputs, "camera": name, "frames": [f.stem for f in ds.frames]}
         sub = target / folders[name]
-        check_output_folder(sub, RESULT_NAMES)
         write_results(sub, result, config, cam_inputs)
         if report:
             say(f"drawing the report of {name}")
@@ -229,11 +258,16 @@ def run_rig_calibration(
     doc = rig_document(rig, folders)
     text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=120)
     atomic_write_text(target / RIG_FILE, RIG_HEADER + text)
+    written = False
     if report:
         from icpnp.report.rig import write_rig_report
 
         try:
             write_rig_report(target, rig, rig_data.datasets, inputs, folders)
+            written = True
         except Exception as err:  # the calibration files are written: a picture cannot undo them
             log.error("the rig report was not written (%s: %s)", type(err).__name__, err)
+    if not written:  # an earlier run's report must not sit next to this rig.yaml
+        for name in ("report.html", "rig.png"):
+            (target / name).unlink(missing_ok=True)
     return rig, target

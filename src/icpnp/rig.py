@@ -328,7 +328,7 @@ def solve_joint(
     converged = True
     for robust in (coarse, fine, fine):  # each stage's sampling errors at its start
         Ts, cost, it, ok = _joint_lm(_problems(members, Ts), Ts, links, robust, names, cfg)
-        iterations, converged = iterations + it, ok
+        iterations, converged = iterations + it, converged and ok
     _, H, _ = _evaluate(_problems(members, Ts), Ts, links, fine, names, True)
     assert H is not None
     return JointSolution(
@@ -487,15 +487,20 @@ def calibrate_rig(
             used, notes = _restart_from_links(group, datasets, own, observed, errors, links, cfg,
                                               method, say)  # fmt: skip
             say(f"joint solve of {', '.join(group)}")
-            _solve_group(rig, group, datasets, used, errors, cfg, method, notes)
+            _solve_group(rig, group, datasets, used, errors, cfg, method, notes, mounting)
             if _restart_again(group, own, rig, used):  # every camera failed alone, the rig not
                 joint = {n: rig.cameras[n] for n in group if n in used}
                 seen = {n: used[n][1] for n in joint}
                 again, more = _restart_from_links(group, datasets, joint, seen, errors, links,
                                                   cfg, method, say)  # fmt: skip
                 if any(again[n][0] is not joint.get(n) for n in again):
+                    # a camera not restarted keeps its first round's own result and objects
+                    # (its joint result holds the other cameras already)
+                    again = {n: again[n] if again[n][0] is not joint.get(n) else used[n]
+                             for n in again}  # fmt: skip
                     notes = {n: notes.get(n, []) + more.get(n, []) for n in group}
-                    _solve_group(rig, group, datasets, again, errors, cfg, method, notes)
+                    _solve_group(rig, group, datasets, again, errors, cfg, method, notes,
+                                 mounting)  # fmt: skip
             rig.timings_s[f"joint {'+'.join(group)}"] = time.perf_counter() - t0
     rig.errors = {n: e for n, e in errors.items() if n not in rig.cameras}
     return rig
@@ -630,6 +635,7 @@ def _solve_group(
     cfg: CalibrationConfig,
     method: str,
     notes: dict[str, list[Check]],
+    mounting: dict[str, str],
 ) -> None:
     """Solve one link group jointly and put its cameras' results into ``rig.cameras``."""
     links = [k for k in rig.links if k.to in group and k.from_ in group]
@@ -659,14 +665,42 @@ def _solve_group(
         "cost": joint.cost,
         "start": joint.start,
     }
-    own_cov = {n: left_covariance(base_of[n].uncertainty, base_of[n].T_cam_lidar) for n in own_T}
-    fused = fuse_covariances(group, own_cov, joint.T_cam_lidar, links)
+    # each camera's own evidence judged at the joint estimate (its checks and covariance there:
+    # not at its own result, which may be a wrong minimum with a tight covariance)
+    judged: dict[str, CalibrationResult] = {}
     for m in members:
+        base = base_of.get(m.name)
+        if base is None:
+            continue
         T = joint.T_cam_lidar[m.name]
-        result = _member_result(
-            m, T, joint, base_of.get(m.name), fused[m.name], own_cov.get(m.name), links, errors,
-            cfg, method,
+        trace = MethodTrace(
+            T, joint.converged, joint.iterations, [], "" if joint.converged else "joint solve",
+            base.mask_dilation_px,
         )  # fmt: skip
+        first = rig.own.get(m.name, base)  # the user's start, also after a restart
+        judged[m.name] = assess(
+            m.observations, m.camera, trace, first.T_init, method, cfg,
+            check_deviation=mounting.get(m.name) != "all",
+        )  # fmt: skip
+    cov_at = {n: left_covariance(r.uncertainty, r.T_cam_lidar) for n, r in judged.items()}
+    strain = {k.label: _strain(k, joint) for k in links}
+    trusted = [k for k in links if strain[k.label] <= cfg.rig.max_link_strain]
+    fused = fuse_covariances(group, cov_at, joint.T_cam_lidar, trusted)
+    for m in members:
+        rig_checks = _link_checks(m.name, links, strain, joint, cfg)
+        T = joint.T_cam_lidar[m.name]
+        unc = uncertainty_from_left(fused[m.name], T)
+        if m.name in judged:
+            own = rig.own.get(m.name, base_of[m.name])  # compared with the camera truly alone
+            result = judged[m.name]
+            unc.residual_scale = result.uncertainty.residual_scale
+            unc.model_errors = result.uncertainty.model_errors
+            unc.bootstrap = own.uncertainty.bootstrap
+            rig_checks += _own_check(m.name, T, own, cov_at[m.name], fused[m.name], unc, cfg)
+            result = _with_rig(result, base_of[m.name], own, unc, rig_checks, joint, cfg)
+        else:
+            result = _rig_only(m.name, T, joint, unc, links, errors, cfg, method)
+            result.checks += rig_checks
         result.checks = notes.get(m.name, []) + result.checks
         rig.cameras[m.name] = result
     observed = [m.name for m in members if m.name in base_of]
@@ -683,56 +717,60 @@ def _solve_group(
                 )
 
 
-def _member_result(
-    m: Member,
+CARRIED_CHECKS = ("bootstrap-disagrees",)
+"""Checks of a camera's own run that the judging at the joint estimate does not redo (the
+bootstrap ran on the camera's own estimate): kept in its rig result."""
+
+
+def _with_rig(
+    result: CalibrationResult,
+    base: CalibrationResult,
+    own: CalibrationResult,
+    unc: Uncertainty,
+    rig_checks: list[Check],
+    joint: JointSolution,
+    cfg: CalibrationConfig,
+) -> CalibrationResult:
+    """A camera's judged result with the rig's uncertainty and checks."""
+    own_level = [c for c in result.checks if c.code not in ("undetermined", "weak-geometry")]
+    result.checks = (
+        [c for c in base.checks if c.level == INFO or c.code in CARRIED_CHECKS]
+        + own_level
+        + _determination_checks(unc, cfg)
+        + rig_checks
+    )
+    result.uncertainty = unc
+    result.start = {**own.start, "rig": joint.start["chosen"]}
+    result.extraction, result.object_indices = base.extraction, base.object_indices
+    result.timings_s = dict(base.timings_s)
+    return result
+
+
+def _rig_only(
+    name: str,
     T: FloatArray,
     joint: JointSolution,
-    base: CalibrationResult | None,
-    cov_rig: FloatArray,
-    cov_own: FloatArray | None,
+    unc: Uncertainty,
     links: list[CameraLink],
     errors: dict[str, str],
     cfg: CalibrationConfig,
     method: str,
 ) -> CalibrationResult:
-    """One camera's result at the joint estimate: its own checks there, the rig's uncertainty
-    and the rig checks."""
-    unc_rig = uncertainty_from_left(cov_rig, T)
-    rig_checks = _rig_checks(m.name, T, joint, base, cov_rig, cov_own, links, cfg)
-    if base is None:  # no observation of its own: the links carry another camera's result
-        why = errors.get(m.name, "no observation")
-        carried = [k.from_ if k.to == m.name else k.to for k in links if m.name in (k.to, k.from_)]
-        checks = [
-            Check(
-                "rig-only",
-                WARN,
-                f"{m.name}: no observation of its own ({why}): its extrinsic is camera "
-                f"{', '.join(carried)}'s through the known link, and as good as that link",
-            ),
-            *_determination_checks(unc_rig, cfg),
-        ]
-        return CalibrationResult(
-            T, method, joint.converged, joint.iterations, [], [], unc_rig, T, {"mode": "rig"},
-            checks + rig_checks,
-        )  # fmt: skip
-    trace = MethodTrace(
-        T, joint.converged, joint.iterations, [], "" if joint.converged else "joint solve",
-        base.mask_dilation_px,
-    )  # fmt: skip
-    result = assess(m.observations, m.camera, trace, base.T_init, method, cfg)
-    own_level = [c for c in result.checks if c.code not in ("undetermined", "weak-geometry")]
-    result.checks = (
-        [c for c in base.checks if c.level == INFO]
-        + own_level
-        + _determination_checks(unc_rig, cfg)
-        + rig_checks
+    """A camera without any observation of its own: the links carry another camera's result."""
+    why = errors.get(name, "no observation")
+    carried = [k.from_ if k.to == name else k.to for k in links if name in (k.to, k.from_)]
+    checks = [
+        Check(
+            "rig-only",
+            WARN,
+            f"{name}: no observation of its own ({why}): its extrinsic is camera "
+            f"{', '.join(carried)}'s through the known link, and as good as that link",
+        ),
+        *_determination_checks(unc, cfg),
+    ]
+    return CalibrationResult(
+        T, method, joint.converged, joint.iterations, [], [], unc, T, {"mode": "rig"}, checks
     )
-    unc_rig.model_errors = result.uncertainty.model_errors
-    result.uncertainty = unc_rig
-    result.start = {**base.start, "rig": joint.start["chosen"]}
-    result.extraction, result.object_indices = base.extraction, base.object_indices
-    result.timings_s = dict(base.timings_s)
-    return result
 
 
 def _determination_checks(unc: Uncertainty, cfg: CalibrationConfig) -> list[Check]:
@@ -753,70 +791,85 @@ def _determination_checks(unc: Uncertainty, cfg: CalibrationConfig) -> list[Chec
     return [Check("weak-geometry", WARN, w) for w in geometry_warnings(unc, q)]
 
 
-def _rig_checks(
+def _strain(link: CameraLink, joint: JointSolution) -> float:
+    """How far the joint result departs from a link, in the link's sigmas (largest axis)."""
+    T = joint.T_cam_lidar
+    return float(np.abs(link.residual(T[link.to], T[link.from_])).max())
+
+
+def _link_checks(
     name: str,
-    T: FloatArray,
-    joint: JointSolution,
-    base: CalibrationResult | None,
-    cov_rig: FloatArray,
-    cov_own: FloatArray | None,
     links: list[CameraLink],
+    strain: dict[str, float],
+    joint: JointSolution,
     cfg: CalibrationConfig,
 ) -> list[Check]:
+    """Each link of this camera (both of its cameras are told): how far the rig departs from
+    it; WARN beyond ``rig.max_link_strain`` sigmas, FAIL beyond ``rig.fail_link_strain``."""
     out = []
     for link in links:
-        if name != link.to:  # each link judged once, at its target camera
+        if name not in (link.to, link.from_):
             continue
-        r = link.residual(T, joint.T_cam_lidar[link.from_])
-        e = link.error(T, joint.T_cam_lidar[link.from_])
-        strain = float(np.abs(r).max())
+        e = link.error(joint.T_cam_lidar[link.to], joint.T_cam_lidar[link.from_])
+        k = strain[link.label]
         text = (
             f"link {link.label}: the rig's result departs from it by "
             f"{np.degrees(np.linalg.norm(e[:3])):.3f} deg / {100 * np.linalg.norm(e[3:]):.2f} cm "
-            f"({strain:.1f} of its sigmas)"
+            f"({k:.1f} of its sigmas)"
         )
-        if strain > cfg.rig.max_link_strain:
+        if k > cfg.rig.fail_link_strain:
+            out.append(
+                Check(
+                    "link-strained",
+                    FAIL,
+                    text + ": the cameras' observations contradict the link (a wrong link, or a "
+                    "camera that moved since it was measured): neither camera can be trusted",
+                )
+            )
+        elif k > cfg.rig.max_link_strain:
             out.append(
                 Check(
                     "link-strained",
                     WARN,
-                    text + ": the cameras' observations contradict the link (a wrong link, or "
-                    "a camera that moved since it was measured)",
+                    text + ": the cameras' observations strain the link (left out of the "
+                    "rig's sigmas; check the link and the masks)",
                 )
             )
         else:
             out.append(Check("rig-link", INFO, text))
-    if base is not None and cov_own is not None:
-        d = pose_error(base.T_cam_lidar, T)
-        # the two estimates share this camera's data: their difference's covariance is about
-        # the own one minus the rig's (the rig's is the more certain)
-        C = cov_own - cov_rig
-        delta = _left_difference(base.T_cam_lidar, T)
-        try:
-            m2 = float(delta @ np.linalg.solve(C + 1e-12 * np.eye(6), delta))
-        except np.linalg.LinAlgError:
-            m2 = float("inf")
-        sig = float(np.sqrt(max(m2, 0.0)))
-        text = (
-            f"{name} alone: {d.rotation_deg:.3f} deg / {100 * d.translation_m:.2f} cm from the "
-            f"rig's result ({sig:.1f} sigmas)"
-        )
-        # and far enough to matter: the sigmas of two cameras' fusion count shared model
-        # errors (a common mask habit) as independent, so sigmas alone flag healthy rigs
-        far = d.rotation_deg > cfg.rig.restart_rotation_deg or (
-            d.translation_m > cfg.rig.restart_translation_m
-        )
-        bad = sig > cfg.rig.max_own_disagreement and far and base.verdict != "FAIL"
-        out.append(
-            Check(
-                "own-disagrees" if bad else "rig-own",
-                WARN if bad else INFO,
-                text
-                + (": its own observations and the rig disagree (check the link and the "
-                   "camera's masks)" if bad else ""),
-            )
-        )  # fmt: skip
     return out
+
+
+def _own_check(
+    name: str,
+    T: FloatArray,
+    own: CalibrationResult,
+    cov_own: FloatArray,
+    cov_rig: FloatArray,
+    unc: Uncertainty,
+    cfg: CalibrationConfig,
+) -> list[Check]:
+    """The camera alone against the rig: WARN when they differ beyond their sigmas and beyond
+    3 of the rig's sigmas (the sigmas of two cameras' fusion count shared model errors, a
+    segmenter's common habit, as independent)."""
+    d = pose_error(own.T_cam_lidar, T)
+    # the two estimates share this camera's data: their difference's covariance is about the
+    # own one minus the rig's (the rig's is the more certain)
+    delta = _left_difference(own.T_cam_lidar, T)
+    try:
+        m2 = float(delta @ np.linalg.solve(cov_own - cov_rig + 1e-12 * np.eye(6), delta))
+    except np.linalg.LinAlgError:
+        m2 = float("inf")
+    sig = float(np.sqrt(max(m2, 0.0)))
+    far = d.rotation_deg > 3 * max(unc.sigma_rpy_deg) or d.translation_m > 3 * max(unc.sigma_xyz_m)
+    bad = sig > cfg.rig.max_own_disagreement and far and own.verdict != "FAIL"
+    text = (
+        f"{name} alone: {d.rotation_deg:.3f} deg / {100 * d.translation_m:.2f} cm from the "
+        f"rig's result ({sig:.1f} sigmas)"
+    )
+    if bad:
+        text += ": its own observations and the rig disagree (check the links and the masks)"
+    return [Check("own-disagrees" if bad else "rig-own", WARN if bad else INFO, text)]
 
 
 def _left_difference(T_a: FloatArray, T_b: FloatArray) -> FloatArray:

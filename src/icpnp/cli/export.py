@@ -44,12 +44,20 @@ def _export_rig(
         )
     try:
         Ts = read_rig_init(source)
-        _warn_if_rig_failed(source)
+        verdicts = _rig_verdicts(source)
+        _warn_if_rig_failed(source, verdicts)
         if out is None:
             typer.echo(rig_text(Ts, to, lidar or "lidar", body), nl=False)
             return
         if to == "all":
-            paths = write_rig_all(out, Ts, lidar or "lidar", body)
+            from icpnp.export import rig_frames
+
+            for name in Ts:  # never over the rig's own results
+                sub = rig_frames(name).camera.removesuffix("_optical_frame")
+                for f in FORMATS.values():
+                    _check_not_source(out / sub / f.filename, source.parent / sub / f.filename)
+            extras = {n: {"icpnp": {"verdict": v, "rig": str(source)}} for n, v in verdicts.items()}
+            paths = write_rig_all(out, Ts, lidar or "lidar", body, extras)
         else:
             _check_not_source(out, source)
             text = rig_text(Ts, to, lidar or "lidar", body)
@@ -65,12 +73,21 @@ def _export_rig(
         typer.echo(f"wrote {path}")
 
 
-def _warn_if_rig_failed(path: Path) -> None:
+def _rig_verdicts(path: Path) -> dict[str, str]:
+    """camera -> its verdict in a rig.yaml (an unreadable status block: none)."""
     from icpnp.dataset.files import read_yaml
 
-    status = read_yaml(path).get("icpnp") or {}
-    cams = status.get("cameras") if isinstance(status, dict) else None
-    failed = [n for n, v in (cams or {}).items() if str(v).upper() == "FAIL"]
+    doc = read_yaml(path)
+    cams = doc.get("cameras") if isinstance(doc, dict) else None
+    out = {}
+    for name, entry in (cams if isinstance(cams, dict) else {}).items():
+        if isinstance(entry, dict) and isinstance(entry.get("verdict"), str):
+            out[str(name)] = entry["verdict"]
+    return out
+
+
+def _warn_if_rig_failed(path: Path, verdicts: dict[str, str]) -> None:
+    failed = [n for n, v in verdicts.items() if v.upper() == "FAIL"]
     if failed:
         typer.echo(
             f"icpnp: warning: {path}: camera(s) {', '.join(failed)} failed their checks", err=True
@@ -128,8 +145,8 @@ def _frames(
 
 
 def _check_not_source(out: Path, source: Path) -> None:
-    if out.exists() and out.resolve() == source.resolve():
-        fail(f"{out}: is the input RESULT; write the export somewhere else")
+    if out.exists() and source.exists() and out.resolve() == source.resolve():
+        fail(f"{out}: is the input RESULT (or one of its results); write the export elsewhere")
 
 
 @app.command()

@@ -44,8 +44,9 @@ def calibrate_rig_command(
         ),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Results folder (rig.yaml, report.html, <camera>/).")
-    ],
+        Path | None,
+        typer.Option("--out", "-o", help="Results folder (rig.yaml, report.html, <camera>/)."),
+    ] = None,
     cameras: Annotated[
         str | None,
         typer.Option(
@@ -145,6 +146,8 @@ def calibrate_rig_command(
             for name in list_cameras(data, format_, opts):
                 typer.echo(name)
             return
+        if out is None:
+            fail("--out: the results folder is needed (only --list runs without it)")
         chosen = [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None
         with progress_display(not (quiet or json_)) as progress:
             rig, folder = run_rig_calibration(

@@ -377,6 +377,9 @@ class RigConfig(Section):
     max_link_strain: PosFloat = 3.0
     """A joint result may depart from a link by this many of the link's sigmas; beyond, the
     cameras' own observations contradict the link (a wrong link, or a camera that moved): WARN."""
+    fail_link_strain: PosFloat = 10.0
+    """Beyond this many of a link's sigmas, the cameras' observations contradict the link so
+    much that neither camera's result can be trusted: FAIL (both cameras of the link)."""
     restart_rotation_deg: PosFloat = 1.0
     """A linked camera whose own result is this far (or ``restart_translation_m``) from the best
     linked camera's carried through the link, or fails, is calibrated again from that carried
@@ -385,8 +388,13 @@ class RigConfig(Section):
     """See ``restart_rotation_deg``, metres."""
     max_own_disagreement: PosFloat = 4.0
     """A camera's own result may differ from the joint one by this many sigmas (both
-    uncertainties combined), or by less than the restart distances, before the rig says so
+    uncertainties combined), or by less than 3 of the rig's sigmas, before the rig says so
     (WARN: the camera's own observations and the rig disagree)."""
+
+    def problems(self) -> list[str]:
+        if self.fail_link_strain <= self.max_link_strain:
+            return [f"fail_link_strain: must be > max_link_strain ({self.max_link_strain:g})"]
+        return []
 
 
 @dataclass(frozen=True)

@@ -414,7 +414,7 @@ def test_when_every_camera_fails_alone_their_objects_are_taken_before_their_own_
     stereo: tuple,
 ) -> None:
     from icpnp.calibrate import calibrate_observed
-    from icpnp.rig import _restart_from_links
+    from icpnp.rig.calibrate import _restart_from_links
     from icpnp.verdict import FAIL, Check
 
     _, datasets, _, inits = stereo

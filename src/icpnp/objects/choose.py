@@ -126,12 +126,16 @@ def _table(
     points evenly subsampled to ``max_points``, when given: a ranking for the search)."""
     R = T[:3, :3]
     out = []
+    # every cluster's bearing in the camera, once per frame (the same numbers as one by one)
+    turned = {f: np.array([c.bearing for c in cs]) @ R.T for f, cs in candidates.items() if len(cs)}
     for m in masks:
         s = m.summary
         rows = []
-        for c in candidates.get(s.frame, []):
-            ang = np.degrees(np.arccos(np.clip(float((R @ c.bearing) @ s.bearing), -1.0, 1.0)))
-            if ang > SEARCH_DEG + s.radius_deg:
+        near = candidates.get(s.frame, [])
+        if near:
+            ang = np.degrees(np.arccos(np.clip(turned[s.frame] @ s.bearing, -1.0, 1.0)))
+        for k, c in enumerate(near):
+            if ang[k] > SEARCH_DEG + s.radius_deg:
                 continue
             idx = c.index
             if max_points is not None and len(idx) > max_points:

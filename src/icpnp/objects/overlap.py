@@ -74,6 +74,8 @@ class MaskTarget:
     is_box: bool = False
     """The mask is a filled 2D box: coverage is then the IoU of the projection's bounding box
     with it (an object fills 50-90% of its box, so its pixel coverage says little)."""
+    roi_count: int = 0
+    """The mask's pixels (in ``roi``)."""
 
     @classmethod
     def of(cls, mask: NDArray[np.bool_], radius_px: int, is_box: bool = False) -> MaskTarget:
@@ -92,7 +94,10 @@ class MaskTarget:
             (np.convolve(line.astype(float), box, mode="same") > 0) if line.any() else None
             for line in (mask[-1], mask[0], mask[:, -1], mask[:, 0])
         )
-        return cls((x0, y0, x1, y1), roi, near, kernel, radius_px, (h, w), touched, is_box)
+        return cls(
+            (x0, y0, x1, y1), roi, near, kernel, radius_px, (h, w), touched, is_box,
+            int(roi.sum()),
+        )  # fmt: skip
 
 
 def overlap(
@@ -132,10 +137,7 @@ def overlap(
     if target.is_box:
         coverage = _box_iou(uv[ok], target)
     else:
-        dots = np.zeros(target.roi.shape, np.uint8)
-        dots[v[in_roi] - y0, u[in_roi] - x0] = 1
-        covered = cv2.dilate(dots, target.kernel).astype(bool) & target.roi
-        coverage = float(covered.sum() / max(int(target.roi.sum()), 1))
+        coverage = _coverage(v[in_roi] - y0, u[in_roi] - x0, target)
     depth = float(np.median(pc[hit, 2])) if hit.any() else float("inf")
     return Overlap(float(hit.mean()), coverage, depth)
 
@@ -177,3 +179,19 @@ def _beyond_touched_border(
         if touched is not None:
             out |= beyond & touched[at]
     return out
+
+
+def _coverage(rows: NDArray[np.int64], cols: NDArray[np.int64], target: MaskTarget) -> float:
+    """Share of the mask's pixels within the disc of a projected point (``rows``, ``cols``: the
+    points inside the target's box, in its coordinates). Only the points' own box grown by the
+    radius can be covered, so the dilation runs there: the same pixels as over the whole box."""
+    if len(rows) == 0:
+        return 0.0
+    r = target.radius_px
+    h, w = target.roi.shape
+    a0, a1 = max(int(rows.min()) - r, 0), min(int(rows.max()) + r, h - 1)
+    b0, b1 = max(int(cols.min()) - r, 0), min(int(cols.max()) + r, w - 1)
+    dots = np.zeros((a1 - a0 + 1, b1 - b0 + 1), np.uint8)
+    dots[rows - a0, cols - b0] = 1
+    covered = cv2.dilate(dots, target.kernel).astype(bool) & target.roi[a0 : a1 + 1, b0 : b1 + 1]
+    return float(covered.sum() / max(target.roi_count, 1))

@@ -118,7 +118,7 @@ def _row(name: str, rig: RigResult, ds: Dataset, folder: str) -> str:
         why = rig.errors.get(name, "no result")
         return (
             f"<tr><td>{escape(name)}</td><td class=FAIL>none</td>"
-            f"<td colspan=5>{escape(why)}</td></tr>"
+            f"<td colspan=4>{escape(why)}</td></tr>"
         )
     pos = invert_T(r.T_cam_lidar)[:3, 3]
     s = r.uncertainty
@@ -130,15 +130,13 @@ def _row(name: str, rig: RigResult, ds: Dataset, folder: str) -> str:
     if own is not None and own is not r:
         d = pose_error(own.T_cam_lidar, r.T_cam_lidar)
         alone = f"{own.verdict}, {d.rotation_deg:.2f}° / {100 * d.translation_m:.1f} cm away"
-    reasons = "<br>".join(escape(x) for x in r.verdict_reasons[:4])
     return (
         f"<tr><td><a href='{escape(folder)}/report.html'>{escape(name)}</a></td>"
         f"<td class={escape(r.verdict)}><b>{escape(r.verdict)}</b></td>"
         f"<td>{' '.join(f'{v:+.3f}' for v in pos)}</td>"
         f"<td>{' '.join(f'{v:.3f}' for v in s.sigma_rpy_deg)}° · "
         f"{' '.join(f'{100 * v:.1f}' for v in s.sigma_xyz_m)} cm</td>"
-        f"<td>{escape(alone)}</td><td>{escape(ref)}</td>"
-        f"<td style='max-width:420px;white-space:normal;text-align:left'>{reasons}</td></tr>"
+        f"<td>{escape(alone)}</td><td>{escape(ref)}</td></tr>"
     )
 
 
@@ -149,6 +147,13 @@ def render_rig(
     """The rig report's HTML."""
     data = escape(str(inputs.get("data", "")))
     rows = "".join(_row(n, rig, datasets[n], folders[n]) for n in datasets)
+    reasons = "".join(
+        f'<li class="{"fail" if x in r.quality_reasons else "warn"}"><b>{escape(n)}</b>: '
+        f"{escape(x)}</li>"
+        for n, r in rig.cameras.items()
+        for x in r.verdict_reasons
+    )
+    why = f"<h3>Why not PASS</h3><ul class=reasons>{reasons}</ul>" if reasons else ""
     links = "".join(
         f"<tr><td>{escape(e['link'])}</td><td>{e['rotation_deg']:.3f}°</td>"
         f"<td>{100 * e['translation_m']:.2f} cm</td><td>{e['sigmas']:.1f}</td></tr>"
@@ -182,8 +187,8 @@ def render_rig(
 <div class="vhead">the worst camera's verdict; each camera has its own below</div></div></section>
 <section class=card><h2>Cameras</h2><table>
 <tr><th>camera</th><th>verdict</th><th>position in lidar (m)</th><th>sigma roll pitch yaw ·
-x y z</th><th>alone (camera by camera)</th><th>vs the source's reference</th><th>why</th></tr>
-{rows}</table></section>
+x y z</th><th>alone (camera by camera)</th><th>vs the source's reference</th></tr>
+{rows}</table>{why}</section>
 <div class="grid"><section class=card><h2>Top view</h2><p class=sub>lidar x up, y left;
 solid: the rig's result (colour = verdict), grey: each camera alone, dashed: the source's
 reference</p><img alt="top view of the rig" style="max-width:100%"

@@ -94,6 +94,23 @@ def write_results(
     return out
 
 
+def run_config(
+    config_path: str | os.PathLike[str] | None, config_changes: dict[str, Any] | None
+) -> CalibrationConfig:
+    """A run's configuration: the file (None: the defaults), then the ``--set`` changes.
+
+    Raises:
+        ConfigError: a bad file or change (named: ``--set objective.fine_loss: ...``).
+    """
+    config = load_config(config_path)
+    if config_changes:
+        try:
+            config = override(config, config_changes)
+        except ConfigError as err:
+            raise ConfigError(f"--set {str(err).removeprefix('config.')}") from None
+    return config
+
+
 def run_calibration(
     data: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -132,12 +149,7 @@ def run_calibration(
 
         require_rerun()
     t0 = time.perf_counter()
-    config = load_config(config_path)
-    if config_changes:
-        try:
-            config = override(config, config_changes)
-        except ConfigError as err:
-            raise ConfigError(f"--set {str(err).removeprefix('config.')}") from None
+    config = run_config(config_path, config_changes)
     T_init = read_extrinsic(init) if init is not None else None
     say = progress or (lambda stage: None)
     say(f"reading {data}")

@@ -26,7 +26,7 @@ from typing import Any
 import yaml
 
 from icpnp import __version__
-from icpnp.config import CalibrationConfig, load_config, override
+from icpnp.config import CalibrationConfig
 from icpnp.dataset import reader_of
 from icpnp.dataset.extrinsic import extrinsic_from_dict, extrinsic_to_dict
 from icpnp.dataset.files import atomic_write_text, check_output_folder, read_yaml
@@ -34,7 +34,13 @@ from icpnp.dataset.links import CameraLink, read_links
 from icpnp.dataset.rigs import RigData, camera_folder_name, load_rig
 from icpnp.dataset.types import ReadOptions
 from icpnp.errors import ConfigError, DatasetError
-from icpnp.pipeline import FAILED_FOLDER, RESULT_NAMES, write_report_files, write_results
+from icpnp.pipeline import (
+    FAILED_FOLDER,
+    RESULT_NAMES,
+    run_config,
+    write_report_files,
+    write_results,
+)
 from icpnp.rig import RigResult, calibrate_rig
 
 log = logging.getLogger(__name__)
@@ -200,12 +206,7 @@ def run_rig_calibration(
         out_dir, (RIG_FILE, "report.html", "rig.png", FAILED_FOLDER), [g for g in given if g]
     )
     t0 = time.perf_counter()
-    config = load_config(config_path)
-    if config_changes:
-        try:
-            config = override(config, config_changes)
-        except ConfigError as err:
-            raise ConfigError(f"--set {str(err).removeprefix('config.')}") from None
+    config = run_config(config_path, config_changes)
     T_init = read_rig_init(init) if init is not None else {}
     given_links = _given_links(links, Path(data), dataset_format, config)
     say = progress or (lambda stage: None)

@@ -168,11 +168,24 @@ def _evaluate(
         r = link.residual(Ts[link.to], Ts[link.from_])
         cost += 0.5 * float(r @ r)
         if H is not None and g is not None:
-            J = link_jacobian(link, Ts[link.to], Ts[link.from_])
-            cols = np.r_[np.arange(6) + 6 * index[link.to], np.arange(6) + 6 * index[link.from_]]
-            H[np.ix_(cols, cols)] += J.T @ J
-            g[cols] += J.T @ r
+            _add_link(H, link, Ts, index, g, r)
     return cost, H, g
+
+
+def _add_link(
+    H: FloatArray,
+    link: CameraLink,
+    Ts: dict[str, FloatArray],
+    index: dict[str, int],
+    g: FloatArray | None = None,
+    r: FloatArray | None = None,
+) -> None:
+    """Add a link's information J'J to the joint matrix H (6n, 6n), and J'r to g when given."""
+    J = link_jacobian(link, Ts[link.to], Ts[link.from_])
+    cols = np.r_[np.arange(6) + 6 * index[link.to], np.arange(6) + 6 * index[link.from_]]
+    H[np.ix_(cols, cols)] += J.T @ J
+    if g is not None and r is not None:
+        g[cols] += J.T @ r
 
 
 def _joint_lm(
@@ -314,9 +327,7 @@ def fuse_covariances(
         s = slice(6 * index[name], 6 * index[name] + 6)
         info[s, s] += np.linalg.pinv(C, hermitian=True)
     for link in links:
-        J = link_jacobian(link, Ts[link.to], Ts[link.from_])
-        cols = np.r_[np.arange(6) + 6 * index[link.to], np.arange(6) + 6 * index[link.from_]]
-        info[np.ix_(cols, cols)] += J.T @ J
+        _add_link(info, link, Ts, index)
     cov = np.linalg.pinv(info, hermitian=True)
     return {
         name: np.asarray(cov[6 * k : 6 * k + 6, 6 * k : 6 * k + 6], float)

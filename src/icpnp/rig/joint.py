@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -116,9 +116,6 @@ class JointSolution:
         iterations: LM steps over all stages.
         cost: the joint robust cost at the solution.
         start: which start won (``own``, or ``from <camera>``), with every start's cost.
-        information: (6n, 6n) the Gauss-Newton matrix at the solution, in ``names`` order:
-            the data (fine kernel weights) and the links.
-        names: the order of the blocks of ``information``.
     """
 
     T_cam_lidar: dict[str, FloatArray]
@@ -126,8 +123,6 @@ class JointSolution:
     iterations: int
     cost: float
     start: dict[str, Any]
-    information: FloatArray = field(repr=False)
-    names: list[str] = field(default_factory=list)
 
 
 def _problems(
@@ -304,11 +299,7 @@ def solve_joint(
     for robust in (coarse, fine, fine):  # each stage's sampling errors at its start
         Ts, cost, it, ok = _joint_lm(_problems(members, Ts), Ts, links, robust, names, cfg)
         iterations, converged = iterations + it, converged and ok
-    _, H, _ = _evaluate(_problems(members, Ts), Ts, links, fine, names, True)
-    assert H is not None
-    return JointSolution(
-        Ts, converged, iterations, cost, {"chosen": best, "costs": scores}, H, names
-    )
+    return JointSolution(Ts, converged, iterations, cost, {"chosen": best, "costs": scores})
 
 
 def fuse_covariances(

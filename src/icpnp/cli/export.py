@@ -69,8 +69,7 @@ def _export_rig(
         fail(str(err))
     except OSError as err:
         fail(f"{out}: cannot write ({err.strerror or err})")
-    for path in paths:
-        typer.echo(f"wrote {path}")
+    _say_written(paths)
 
 
 def _rig_verdicts(path: Path) -> dict[str, str]:
@@ -142,6 +141,11 @@ def _frames(
         return Frames(lidar=lidar, camera=camera, parent=parent)
     except IcpnpError as err:
         fail(str(err))
+
+
+def _say_written(paths: list[Path]) -> None:
+    for path in paths:
+        typer.echo(f"wrote {path}")
 
 
 def _check_not_source(out: Path, source: Path) -> None:
@@ -240,5 +244,4 @@ def export(
         fail(str(err))
     except OSError as err:
         fail(f"{out}: cannot write ({err.strerror or err})")
-    for path in paths:
-        typer.echo(f"wrote {path}")
+    _say_written(paths)

@@ -140,12 +140,11 @@ def levenberg_marquardt(
         H, g = normal_equations(lin, w)
         improved = False
         for _ in range(10):
-            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
-            try:
-                delta: FloatArray = -np.linalg.solve(A, g).astype(float)
-            except np.linalg.LinAlgError:
+            step = damped_step(H, g, lam)
+            if step is None:
                 lam *= 10
                 continue
+            delta: FloatArray = step
             if np.linalg.norm(delta[:3]) < tol_rot and np.linalg.norm(delta[3:]) < tol_trans:
                 break  # a step this small ends the solve whether it is taken or not: no need
                 # to evaluate it (at a minimum, the kinks of the hinges reject tiny steps)
@@ -171,6 +170,16 @@ def levenberg_marquardt(
             converged = True
             break
     return LMResult(T, cost, it, converged, history, evaluations, lin, w)
+
+
+def damped_step(H: FloatArray, g: FloatArray, lam: float) -> FloatArray | None:
+    """The Levenberg-Marquardt step -(H + lam diag(H))^-1 g (diag floored at 1e-9), or None
+    when that system is singular (the caller raises the damping)."""
+    A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
+    try:
+        return np.asarray(-np.linalg.solve(A, g), dtype=float)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def normal_equations(lin: Linearization, w: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -18,6 +18,7 @@ from icpnp.errors import CalibrationError
 from icpnp.geometry import invert_T
 from icpnp.methods.lm import (
     coarse_kernel,
+    damped_step,
     fine_kernel,
     left_step,
     normal_equations,
@@ -202,10 +203,8 @@ def _joint_lm(
     for it in range(1, limit + 1):  # noqa: B007 (the count is returned)
         improved, small = False, False
         for _ in range(10):
-            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
-            try:
-                delta = -np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
+            delta = damped_step(H, g, lam)
+            if delta is None:
                 lam *= 10
                 continue
             steps = delta.reshape(-1, 6)

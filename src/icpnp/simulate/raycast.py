@@ -159,6 +159,73 @@ class Ellipsoid:
 Primitive = Plane | Box | Cylinder | Ellipsoid
 
 
+class _RayBins:
+    """Rays binned by direction (azimuth, elevation; :data:`BIN_DEG` square bins) so that the
+    rays near a direction are found without testing all of them."""
+
+    BIN_DEG = 1.0
+
+    def __init__(self, dirs: FloatArray, rays: NDArray[np.int64]) -> None:
+        self.rays = rays
+        self.n_az = round(360.0 / self.BIN_DEG)
+        self.n_el = round(180.0 / self.BIN_DEG)
+        d = dirs[rays]
+        az, el = self._angles(d)
+        ids = self._bin(az, el)
+        order = np.argsort(ids, kind="stable")
+        self.sorted_rays = rays[order]
+        self.starts = np.searchsorted(ids[order], np.arange(self.n_az * self.n_el + 1))
+
+    def _angles(self, d: FloatArray) -> tuple[FloatArray, FloatArray]:
+        az = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+        el = np.degrees(np.arcsin(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1.0, 1.0)))
+        return az, el
+
+    def _bin(self, az: FloatArray, el: FloatArray) -> NDArray[np.int64]:
+        ia = np.clip(((az + 180.0) / self.BIN_DEG).astype(np.int64), 0, self.n_az - 1)
+        ie = np.clip(((el + 90.0) / self.BIN_DEG).astype(np.int64), 0, self.n_el - 1)
+        return ie * self.n_az + ia
+
+    def near(self, oc: FloatArray, r: float) -> NDArray[np.int64]:
+        """Every ray within the cone from the origin around ``oc`` (the centre of a sphere of
+        radius ``r``, relative to the origin) that can meet the sphere, and some more; all rays
+        when the origin is near the sphere (the exact test also keeps some rays pointing away)."""
+        dist = float(np.linalg.norm(oc))
+        if dist <= r * np.sqrt(2.0) * 1.001 + 1e-9:
+            return self.rays
+        half = np.degrees(np.arcsin(r / dist)) + 2.0 * self.BIN_DEG  # margin: bin edges
+        az_c, el_c = (float(v[0]) for v in self._angles(oc[None, :]))
+        e0, e1 = el_c - half, el_c + half
+        if e0 <= -90.0 or e1 >= 90.0:
+            return self.rays
+        ie0 = int((e0 + 90.0) / self.BIN_DEG)
+        ie1 = min(int((e1 + 90.0) / self.BIN_DEG), self.n_el - 1)
+        # the cone's azimuth half-width is largest at the elevation farthest from the equator
+        widest = max(abs(e0), abs(e1))
+        ratio = np.sin(np.radians(half)) / np.cos(np.radians(widest))
+        if ratio >= 1.0:
+            az_ranges = [(0, self.n_az - 1)]
+        else:
+            w = np.degrees(np.arcsin(ratio)) + self.BIN_DEG
+            a0 = int(np.floor((az_c - w + 180.0) / self.BIN_DEG))
+            a1 = int(np.floor((az_c + w + 180.0) / self.BIN_DEG))
+            if a1 - a0 + 1 >= self.n_az:
+                az_ranges = [(0, self.n_az - 1)]
+            elif a0 < 0:
+                az_ranges = [(0, a1), (a0 + self.n_az, self.n_az - 1)]
+            elif a1 >= self.n_az:
+                az_ranges = [(a0, self.n_az - 1), (0, a1 - self.n_az)]
+            else:
+                az_ranges = [(a0, a1)]
+        row = [ie * self.n_az for ie in range(ie0, ie1 + 1)]
+        parts = [
+            self.sorted_rays[self.starts[b + lo] : self.starts[b + hi + 1]]
+            for b in row
+            for lo, hi in az_ranges
+        ]
+        return np.sort(np.concatenate(parts)) if parts else self.rays[:0]
+
+
 @dataclass
 class Hits:
     """First hits of rays: distance (N,), primitive index (N,; -1 = miss), normal (N, 3)."""
@@ -187,23 +254,33 @@ class Scene:
         self.albedo += other.albedo
 
     def cast(self, origin: FloatArray, dirs: FloatArray) -> Hits:
-        """First hit of rays from one ``origin`` (3,) along unit ``dirs`` (N, 3)."""
+        """First hit of rays from one ``origin`` (3,) along unit ``dirs`` (N, 3).
+
+        Each bounded primitive is tested only on the rays within its bounding sphere's cone:
+        :class:`_RayBins` finds a superset of them by direction, and the exact sphere test then
+        keeps the same rays as testing every ray would; rays that already hit a surface nearer
+        than the sphere are skipped too (the hits are identical)."""
         n = len(dirs)
         best_t = np.full(n, np.inf)
         best_i = np.full(n, -1, dtype=np.int64)
         best_n = np.zeros((n, 3))
         finite = np.isfinite(dirs).all(axis=1)
         o = np.broadcast_to(np.asarray(origin, float), (n, 3))
+        every = np.nonzero(finite)[0]
+        bins = _RayBins(dirs, every)
         for k, prim in enumerate(self.primitives):
             c, r = prim.bounding_sphere()
             if np.isfinite(r):
                 # cull rays that miss the bounding sphere (most rays miss most primitives)
                 oc = c - origin
-                tc = dirs @ oc
+                near = bins.near(oc, r)
+                tc = dirs[near] @ oc
                 d2 = oc @ oc - tc * tc
-                cand = np.nonzero(finite & (d2 <= r * r) & ((tc > -r) | (oc @ oc <= r * r)))[0]
+                cand = near[(d2 <= r * r) & ((tc > -r) | (oc @ oc <= r * r))]
+                # a ray that hit something nearer than the sphere cannot hit closer inside it
+                cand = cand[best_t[cand] > np.sqrt(oc @ oc) - r]
             else:
-                cand = np.nonzero(finite)[0]
+                cand = every
             if len(cand) == 0:
                 continue
             t, nrm = prim.intersect(o[cand], dirs[cand])

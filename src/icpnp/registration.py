@@ -59,7 +59,7 @@ def register(
         return bad
     # small_gicp warns on stderr (and gives nothing useful) when a downsampled cloud is tiny:
     # random bytes read as a scan fill a handful of metre voxels
-    if min(_voxel_count(tgt, downsampling_m), _voxel_count(src, downsampling_m)) < MIN_VOXELS:
+    if not (_has_voxels(tgt, downsampling_m) and _has_voxels(src, downsampling_m)):
         return bad
     if method is None:
         method = "GICP" if min(len(tgt), len(src)) >= GICP_MIN_POINTS else "ICP"
@@ -87,6 +87,21 @@ def register(
 
 MIN_VOXELS = 10
 """Fewest occupied voxels (of the downsampling size) each cloud needs to be registered."""
+
+
+def _has_voxels(points: FloatArray, size_m: float, n_min: int = MIN_VOXELS) -> bool:
+    """Whether ``points`` fill at least ``n_min`` voxels of ``size_m``. Counted first on an
+    evenly strided subset of the points (its voxels are some of the cloud's, so enough there
+    is enough), on every point only when the subset has too few: the same answer as
+    :func:`_voxel_count`, without sorting a whole scan's voxels."""
+    step = max(1, len(points) // SUBSET_POINTS)
+    if step > 1 and _voxel_count(points[::step], size_m) >= n_min:
+        return True
+    return _voxel_count(points, size_m) >= n_min
+
+
+SUBSET_POINTS = 2000
+"""Points of the subset :func:`_has_voxels` counts first."""
 
 
 def _voxel_count(points: FloatArray, size_m: float) -> int:

@@ -333,6 +333,10 @@ class ExtractionConfig(Section):
     """A segment that fills less than this share of its bounding box is sparse."""
     segment_part_of: Annotated[float, FRACTION] = 0.8
     """A segment with this share inside a larger kept segment is part of it."""
+    close_guess: bool = False
+    """The initial guess is within a degree or two of the answer (a warm start: each window of
+    ``icpnp monitor`` after the first): association scores only that guess, not the
+    far-start hypotheses, and polishes it with the fine steps alone (1 and 0.5 degrees)."""
     max_observations: NonNegInt = 0
     """Choose at most this many useful observations before extracting (0: use all):
     :func:`icpnp.selection.choose_observations` leaves out masks cut by the image border or
@@ -398,6 +402,43 @@ class RigConfig(Section):
 
 
 @dataclass(frozen=True)
+class MonitorConfig(Section):
+    """Drift monitoring over a long recording (``icpnp monitor``, :mod:`icpnp.fleet.monitor`):
+    sliding windows of frames, each calibrated, and a change detector on the results."""
+
+    window_frames: Annotated[int, Range(ge=2)] = 10
+    """Frames per window (each window is one calibration)."""
+    every_frames: Annotated[int, Range(ge=1)] = 5
+    """A window ends every this many frames (windows overlap when it is below
+    ``window_frames``)."""
+    stride: Annotated[int, Range(ge=1)] = 1
+    """Use every this-many-th frame of the recording (a 10 Hz drive at 2 Hz: 5)."""
+    baseline_windows: Annotated[int, Range(ge=1)] = 4
+    """Windows whose median is the reference the changes are measured from (without
+    ``--reference``), and again after each detected change."""
+    sigma_floor_deg: NonNegFloat = 0.03
+    """Added (in quadrature) to every window's rotation sigmas: the spread a window's estimate
+    has beyond its own sigma (other objects in every window), degrees."""
+    sigma_floor_m: NonNegFloat = 0.005
+    """The same for the translation sigmas, metres."""
+    cusum_drift_sigma: PosFloat = 1.0
+    """CUSUM allowance k: standardised departures below this do not accumulate (sigmas); the
+    detector is tuned to changes of 2k sigmas and more."""
+    cusum_threshold_sigma: PosFloat = 8.0
+    """CUSUM decision threshold h: a change is flagged when a departure's sum exceeds it (six
+    axes, two sides: kept high so that a steady drive of thousands of windows stays quiet)."""
+    cusum_clip_sigma: PosFloat = 6.0
+    """A window's standardised departure counts at most this much: one wild window alone
+    never raises a change (with the defaults, two windows at least)."""
+    min_window_observations: Annotated[int, Range(ge=1)] = 4
+    """A window with fewer observations is not calibrated (too little to judge a change)."""
+    frame_observations: Annotated[int, Range(ge=1)] = 3
+    """Objects used per frame at most, chosen before their points are looked for (whole in
+    view, big enough, then the most varied: :func:`icpnp.selection.choose_observations`): a
+    street frame has a dozen masked cars, and a window of them is plenty."""
+
+
+@dataclass(frozen=True)
 class CalibrationConfig(Section):
     """Every section of a calibration (the YAML of ``--config`` and of a run's config.yaml)."""
 
@@ -410,3 +451,4 @@ class CalibrationConfig(Section):
     quality: QualityConfig = field(default_factory=QualityConfig)
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
     rig: RigConfig = field(default_factory=RigConfig)
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)

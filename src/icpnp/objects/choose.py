@@ -206,7 +206,16 @@ POLISH_EVALUATIONS = 60
 """Most overlap evaluations :func:`_polish` spends on one hypothesis."""
 
 
-def _polish(T: FloatArray, quality: Callable[[FloatArray], FloatArray], floor: float) -> FloatArray:
+CLOSE_POLISH_STEPS_DEG = (1.0, 0.5)
+"""The steps of :func:`_polish` when the guess is close (``extraction.close_guess``)."""
+
+
+def _polish(
+    T: FloatArray,
+    quality: Callable[[FloatArray], FloatArray],
+    floor: float,
+    steps_deg: Sequence[float] = POLISH_STEPS_DEG,
+) -> FloatArray:
     """Turn a hypothesis about the camera's own axes, keeping its centre, while the mean
     overlap grows without losing a mask (coordinate ascent, 4 to 0.5 degree steps; ``quality``
     gives each mask's overlap: a turn is taken when it raises the mean and leaves every mask
@@ -222,7 +231,7 @@ def _polish(T: FloatArray, quality: Callable[[FloatArray], FloatArray], floor: f
         return T
     centre = invert_T(T)[:3, 3]
     spent = 1
-    for step in POLISH_STEPS_DEG:
+    for step in steps_deg:
         improved = True
         while improved and spent < POLISH_EVALUATIONS:
             improved = False
@@ -343,7 +352,11 @@ def choose(
     # the guesses polished, and of the others the most promising few as they are
     given = [(name, T) for name, T in starts if name == "initial guess"]
     others = [(name, T) for name, T in starts if name != "initial guess"]
+    close = cfg.close_guess and bool(given)
+    if close:  # a warm start: the guess alone, polished with the fine steps
+        others = []
     ranked = sorted(((evaluate(T)[0], name, T) for name, T in others), key=lambda r: -r[0])
+    steps = CLOSE_POLISH_STEPS_DEG if close else POLISH_STEPS_DEG
     for name, T0 in given + [(name, T) for _, name, T in ranked[:POLISHED]]:
         if segmentation:
             # no fixed set of masks to keep covered: any turn that raises what the overlaps
@@ -354,7 +367,7 @@ def choose(
             _as_boxes(masks, False)
             T = _polish(T, overlaps, np.inf)
         else:
-            T = _polish(T0, overlaps, cfg.min_overlap)
+            T = _polish(T0, overlaps, cfg.min_overlap, steps)
         _, quality, table = evaluate(T)
         if best is None or quality > best[0]:
             best = (quality, name, table)

@@ -16,18 +16,30 @@ from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.limits import dataset_budget
 from icpnp.dataset.masks.sources import apply_mask_sources
 from icpnp.dataset.readers.calibanything import looks_like_calibanything, read_calibanything
-from icpnp.dataset.readers.folder import looks_like_folder_layout, read_folder, write_folder
+from icpnp.dataset.readers.folder import (
+    folder_stems,
+    looks_like_folder_layout,
+    read_folder,
+    write_folder,
+)
 from icpnp.dataset.readers.kitti import (
     kitti_object_cameras,
     kitti_raw_cameras,
+    kitti_raw_stems,
     looks_like_kitti_object,
     looks_like_kitti_raw,
     read_kitti_object,
     read_kitti_raw,
 )
-from icpnp.dataset.readers.kitti360 import kitti360_cameras, looks_like_kitti360, read_kitti360
+from icpnp.dataset.readers.kitti360 import (
+    kitti360_cameras,
+    kitti360_stems,
+    looks_like_kitti360,
+    read_kitti360,
+)
 from icpnp.dataset.readers.kitti_odometry import (
     kitti_odometry_cameras,
+    kitti_odometry_stems,
     looks_like_kitti_odometry,
     read_kitti_odometry,
 )
@@ -54,6 +66,10 @@ class Reader:
     description: str
     cameras: Callable[[Path, ReadOptions], list[str]] | None = None
     stereo_links: bool = False
+    stems: Callable[[Path, ReadOptions], list[str]] | None = None
+    """The frames the reader would read, listed without decoding any (None: the reader cannot
+    list them cheaply); with :attr:`ReadOptions.stems` a long recording is read a window at a
+    time (:func:`icpnp.dataset.readers.stream.stream_frames`)."""
 
     def camera_options(self, options: ReadOptions, camera: str) -> ReadOptions:
         """``options`` reading camera ``camera`` (a bag's image topic; else ``kitti_camera``)."""
@@ -82,7 +98,8 @@ READERS: dict[str, Reader] = {
         "folder",
         looks_like_folder_layout,
         lambda p, o: read_folder(p, o),
-        "camera.yaml + lidar/ + masks/ (+ images/, objects/): the icpnp layout",
+        "camera.yaml + lidar/ + masks/ (+ images/, objects/, times.txt): the icpnp layout",
+        stems=lambda p, o: folder_stems(p, o),
     ),
     "calibanything": Reader(
         "calibanything",
@@ -107,6 +124,7 @@ READERS: dict[str, Reader] = {
         "(--kitti-camera picks image_00..03); masks from --masks/--boxes",
         lambda p, o: kitti_raw_cameras(p),
         stereo_links=True,
+        stems=lambda p, o: kitti_raw_stems(p, o),
     ),
     "kitti-object": Reader(
         "kitti-object",
@@ -127,6 +145,7 @@ READERS: dict[str, Reader] = {
         "scans are motion compensated; masks from --masks/--boxes",
         lambda p, o: kitti_odometry_cameras(p),
         stereo_links=True,
+        stems=lambda p, o: kitti_odometry_stems(p, o),
     ),
     "kitti360": Reader(
         "kitti360",
@@ -137,6 +156,7 @@ READERS: dict[str, Reader] = {
         "image_01); masks from --masks/--boxes",
         lambda p, o: kitti360_cameras(p),
         stereo_links=True,
+        stems=lambda p, o: kitti360_stems(p, o),
     ),
     "sustech": Reader(
         "sustech",

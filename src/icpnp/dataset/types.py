@@ -102,6 +102,9 @@ class ReadOptions:
         max_frames: keep at most this many frames, evenly spaced over the recording (first and
             last included); None = all. Readers of long recordings (bags) apply it before
             decoding, so a 10 Hz bag of thousands of scans stays small; see :meth:`keep`.
+        stems: read only these frames (by the reader's stems; None = all): a long recording
+            read a window at a time (:func:`icpnp.dataset.readers.stream.stream_frames`) by
+            the readers that list their frames (:attr:`icpnp.dataset.Reader.stems`).
     """
 
     camera: Path | None = None
@@ -116,6 +119,7 @@ class ReadOptions:
     max_offset_ms: float = 5.0
     kitti_camera: str = "image_02"
     max_frames: int | None = None
+    stems: tuple[str, ...] | None = None
 
     def keep(self, n: int) -> list[int]:
         """Indices (ascending) of the frames :attr:`max_frames` keeps out of ``n`` candidates.

@@ -154,14 +154,20 @@ def read_entry_masks(
 
 
 def read_mask_folder(
-    folder: Path, width: int, height: int, mask_id: tuple[int, ...] | None
+    folder: Path,
+    width: int,
+    height: int,
+    mask_id: tuple[int, ...] | None,
+    only: set[str] | None = None,
 ) -> dict[str, tuple[Masks, Sources]]:
-    """Masks of a ``--masks`` folder (see the module docstring), by frame stem."""
+    """Masks of a ``--masks`` folder (see the module docstring), by frame stem; ``only``: of
+    these frames only (the others are not decoded)."""
     if mask_id is not None:
         check_mask_ids(mask_id)
     out: dict[str, tuple[Masks, Sources]] = {}
     for stem, entries in mask_entries(folder).items():
-        out[stem] = read_entry_masks(entries, width, height, mask_id)
+        if only is None or stem in only:
+            out[stem] = read_entry_masks(entries, width, height, mask_id)
     if mask_id is not None:
         check_ids_seen(folder, mask_id, {n for masks, _ in out.values() for n in masks})
     return out
@@ -178,7 +184,8 @@ def _source_stems(options: ReadOptions, stems: list[str]) -> list[tuple[Path, se
 
 def select_frames(stems: list[str], options: ReadOptions) -> list[str]:
     """The frames a reader reads: all ``stems``, or those the mask sources cover when given
-    (a reader of long recordings then decodes only those).
+    (a reader of long recordings then decodes only those), and of those only
+    ``options.stems`` when given.
 
     Raises:
         DatasetError: a mask source names a stem that is not among ``stems``.
@@ -186,10 +193,13 @@ def select_frames(stems: list[str], options: ReadOptions) -> list[str]:
     sources = _source_stems(options, stems)
     for where, covered in sources:
         _unknown_stems(where, covered, stems)
-    if not sources:
-        return list(stems)
-    wanted = set().union(*(s for _, s in sources))
-    return [s for s in stems if s in wanted]
+    if sources:
+        wanted = set().union(*(s for _, s in sources))
+        stems = [s for s in stems if s in wanted]
+    if options.stems is not None:
+        only = set(options.stems)
+        stems = [s for s in stems if s in only]
+    return list(stems)
 
 
 def masks_from_boxes(
@@ -318,8 +328,9 @@ def apply_mask_sources(dataset: Dataset, options: ReadOptions) -> Dataset:
     cam = dataset.camera
     stems = [f.stem for f in dataset.frames]
     per_stem: dict[str, tuple[Masks, Sources]] = {s: ({}, {}) for s in stems}
+    only = set(options.stems) if options.stems is not None else None  # a window of frames
     if options.masks is not None:
-        folder = read_mask_folder(Path(options.masks), cam.width, cam.height, options.mask_id)
+        folder = read_mask_folder(Path(options.masks), cam.width, cam.height, options.mask_id, only)
         _unknown_stems(Path(options.masks), set(folder), stems)
         for stem, entry in folder.items():
             _merge(stem, per_stem[stem], entry)
@@ -327,6 +338,8 @@ def apply_mask_sources(dataset: Dataset, options: ReadOptions) -> Dataset:
     kept_boxes: dict[str, dict[str, Box]] = {}
     if options.boxes is not None:
         boxes = read_boxes(options.boxes, stems)
+        if only is not None:
+            boxes = {s: b for s, b in boxes.items() if s in only}
         _unknown_stems(Path(options.boxes), set(boxes), stems)
         for f in dataset.frames:
             masks, sources, kept_boxes[f.stem], why = _boxes_of(

@@ -8,6 +8,8 @@
                                             (with --mask-id: instance-id PNGs, objects id<k>)
     DATA/objects/<stem>.pcd                 optional: the object's own lidar points (any cloud
     DATA/objects/<stem>/<name>.pcd          format); when given, extraction is skipped for it
+    DATA/times.txt                          optional: "<stem> <time_ns>" per line, each frame's
+                                            acquisition time (nanoseconds)
 
 Frames pair by stem. A scan without masks is skipped with a warning; masks without a scan too.
 With ``--masks`` or ``--boxes`` masks/ is not needed (nor read): those sources give the masks.
@@ -15,6 +17,7 @@ With ``--masks`` or ``--boxes`` masks/ is not needed (nor read): those sources g
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from pathlib import Path
@@ -105,8 +108,12 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
     stems = (
         _own_mask_stems(root, scans, set(entries)) if own else select_frames(sorted(scans), opts)
     )
+    if own and opts.stems is not None:  # a window of a long recording
+        only = set(opts.stems)
+        stems = [s for s in stems if s in only]
     if own:  # the frames max_frames keeps are known: read only those (applying it again keeps all)
         stems = [stems[i] for i in opts.keep(len(stems))]
+    times = read_times(root / TIMES_FILE)
     frames, seen = [], set()
     size = (camera.width, camera.height)
     for stem in stems:
@@ -126,7 +133,7 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
         if stem in images:
             sources["image"] = images[stem]
         objects = _object_clouds_of(root, stem, list(masks) if own else None)
-        frames.append(Frame(stem, cloud, masks, image, objects, None, sources))
+        frames.append(Frame(stem, cloud, masks, image, objects, times.get(stem), sources))
     if own and opts.mask_id is not None:
         check_ids_seen(root / "masks", opts.mask_id, seen)
     if not frames and not own:
@@ -140,7 +147,52 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
     return Dataset(camera, frames, root)
 
 
-def _png(img: NDArray[np.uint8]) -> bytes:
+TIMES_FILE = "times.txt"
+"""Optional file of the folder layout: each frame's time, ``<stem> <time_ns>`` per line."""
+
+
+def read_times(path: Path) -> dict[str, int]:
+    """The frame times of a ``times.txt`` (stem -> nanoseconds); empty when there is none.
+
+    Raises:
+        DatasetError: a line that is not ``<stem> <integer nanoseconds>`` (named with its number).
+    """
+    if not path.is_file():
+        return {}
+    from icpnp.dataset.limits import read_text
+
+    out: dict[str, int] = {}
+    for k, line in enumerate(read_text(path).splitlines(), 1):
+        parts = line.split()
+        if not parts or parts[0].startswith("#"):
+            continue
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            out[parts[0]] = int(parts[1])
+        except ValueError:
+            raise DatasetError(
+                f"{path}: line {k}: expected '<stem> <time_ns>', got {line.strip()[:60]!r}"
+            ) from None
+    return out
+
+
+def folder_stems(path: str | os.PathLike[str], options: ReadOptions | None = None) -> list[str]:
+    """The frames :func:`read_folder` would read (before ``max_frames``), without decoding any:
+    the scans with masks (or those the mask sources cover)."""
+    root = Path(path)
+    opts = options or ReadOptions()
+    if not (root / "lidar").is_dir():
+        raise DatasetError(f"{root / 'lidar'}: missing folder of lidar scans")
+    scans = by_stem(root / "lidar", CLOUD_SUFFIXES)
+    if opts.masks is None and opts.boxes is None:
+        entries = mask_entries(root / "masks", required=False)
+        return sorted(set(scans) & set(entries))
+    return select_frames(sorted(scans), dataclasses.replace(opts, stems=None))
+
+
+def png_bytes(img: NDArray[np.uint8]) -> bytes:
+    """A PNG file's bytes of an image (grey or BGR)."""
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise DatasetError("cannot encode a PNG image")
@@ -156,11 +208,11 @@ def write_folder(dataset: Dataset, path: str | os.PathLike[str]) -> Path:
     for f in dataset.frames:
         write_point_cloud(root / "lidar" / f"{f.stem}.pcd", f.cloud)
         if f.image is not None:
-            atomic_write_bytes(root / "images" / f"{f.stem}.png", _png(f.image))
+            atomic_write_bytes(root / "images" / f"{f.stem}.png", png_bytes(f.image))
         single = list(f.masks) == [SINGLE_OBJECT]
         for name, mask in f.masks.items():
             p = root / "masks" / (f"{f.stem}.png" if single else f"{f.stem}/{name}.png")
-            atomic_write_bytes(p, _png(mask.astype(np.uint8) * 255))
+            atomic_write_bytes(p, png_bytes(mask.astype(np.uint8) * 255))
         for name, cloud in f.object_clouds.items():
             p = root / "objects" / (f"{f.stem}.pcd" if single else f"{f.stem}/{name}.pcd")
             p.parent.mkdir(parents=True, exist_ok=True)

@@ -41,6 +41,7 @@ empty (KITTI's missing scans) is a frame without a stamp: line N stays frame N.
 from __future__ import annotations
 
 import calendar
+import dataclasses
 import logging
 import os
 import re
@@ -188,6 +189,19 @@ def kitti_raw_cameras(path: Path) -> list[str]:
     return [c for c in KITTI_CAMERAS if (path / c / "data").is_dir()]
 
 
+def _raw_files(drive: Path, cam: str) -> tuple[dict[str, Path], dict[str, Path]]:
+    """A drive's images of camera ``cam`` and its scans, by stem."""
+    images = _files(drive / cam / "data", IMAGE_SUFFIXES)
+    return images, _files(drive / "velodyne_points" / "data", (".bin",))
+
+
+def kitti_raw_stems(path: str | os.PathLike[str], options: ReadOptions | None = None) -> list[str]:
+    """The frames :func:`read_kitti_raw` would read (before ``max_frames``), none decoded."""
+    opts = options or ReadOptions()
+    images, scans = _raw_files(Path(path), KITTI_CAMERAS[camera_index(opts)])
+    return select_frames(sorted(set(images) & set(scans)), dataclasses.replace(opts, stems=None))
+
+
 def read_kitti_raw(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
     """Read a KITTI raw drive folder (see the module docstring).
 
@@ -211,8 +225,7 @@ def read_kitti_raw(path: str | os.PathLike[str], options: ReadOptions | None = N
     what = f"S_rect_0{index} in {cc}"
     if opts.camera is not None:
         camera, what = read_camera_info(opts.camera), str(opts.camera)
-    images = _files(drive / cam / "data", IMAGE_SUFFIXES)
-    scans = _files(drive / "velodyne_points" / "data", (".bin",))
+    images, scans = _raw_files(drive, cam)
     if not images:
         raise DatasetError(f"{drive / cam / 'data'}: no image (is --kitti-camera right?)")
     unpaired = sorted(set(images) ^ set(scans))

@@ -27,6 +27,7 @@ any scan or image is decoded (a drive has ~11,000 frames).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from numpy.typing import NDArray
 from icpnp.camera import Camera
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.images import read_image
+from icpnp.dataset.masks.sources import select_frames
 from icpnp.dataset.readers.kitti import (
     IMAGE_SUFFIXES,
     _files,
@@ -154,6 +156,19 @@ def kitti360_cameras(path: Path) -> list[str]:
         return []
     root, drive = found
     return [c for c in CAMERAS if (root / "data_2d_raw" / drive / c / "data_rect").is_dir()]
+
+
+def kitti360_stems(path: str | os.PathLike[str], options: ReadOptions | None = None) -> list[str]:
+    """The frames :func:`read_kitti360` would read (before ``max_frames``), none decoded."""
+    opts = options or ReadOptions()
+    found = _layout(Path(path))
+    if found is None:
+        raise DatasetError(f"{path}: not a KITTI-360 drive")
+    root, drive = found
+    cam = _camera_name(opts)
+    images = _files(root / "data_2d_raw" / drive / cam / "data_rect", IMAGE_SUFFIXES)
+    scans = _files(root / "data_3d_raw" / drive / "velodyne_points" / "data", (".bin",))
+    return select_frames(sorted(set(images) & set(scans)), dataclasses.replace(opts, stems=None))
 
 
 def read_kitti360(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:

@@ -22,6 +22,7 @@ evenly spaced, chosen before any scan or image is decoded.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 
 from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.images import image_size_of, read_image
+from icpnp.dataset.masks.sources import select_frames
 from icpnp.dataset.readers.kitti import IMAGE_SUFFIXES, _files, _pick, camera_index, read_scan
 from icpnp.dataset.readers.kitti_calib import get_matrix, read_calib_file, rigid, split_projection
 from icpnp.dataset.types import Dataset, ReadOptions
@@ -125,6 +127,19 @@ def kitti_odometry_cameras(path: Path) -> list[str]:
     """The sequence's cameras (``image_K`` read as ``image_0K``)."""
     seq = _sequence(path)
     return [f"image_0{k}" for k in range(4) if seq is not None and (seq / f"image_{k}").is_dir()]
+
+
+def kitti_odometry_stems(
+    path: str | os.PathLike[str], options: ReadOptions | None = None
+) -> list[str]:
+    """The frames :func:`read_kitti_odometry` would read (before ``max_frames``), none decoded."""
+    opts = options or ReadOptions()
+    seq = _sequence(Path(path))
+    if seq is None:
+        raise DatasetError(f"{path}: not a KITTI odometry sequence")
+    images = _files(seq / f"image_{camera_index(opts)}", IMAGE_SUFFIXES)
+    scans = _files(seq / "velodyne", (".bin",))
+    return select_frames(sorted(set(images) & set(scans)), dataclasses.replace(opts, stems=None))
 
 
 def read_kitti_odometry(

@@ -16,11 +16,13 @@ import dataclasses
 import json
 import os
 import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 from icpnp.dataset.masks.boxes import Box, read_boxes
 from icpnp.dataset.types import Dataset, ReadOptions
-from icpnp.errors import ConfigError
+from icpnp.errors import ConfigError, DatasetError
 from icpnp.selection import Rect, Selection, choose_observations
 
 
@@ -104,4 +106,76 @@ def _read_chosen(
         return load_dataset(path, format, dataclasses.replace(options, boxes=file))
 
 
-__all__ = ["choose_and_read"]
+@dataclass
+class FrameStream:
+    """A recording read a window of frames at a time (:func:`stream_frames`).
+
+    Attributes:
+        path, format, options: what is read (``options.stems`` is set per chunk).
+        stems: every frame the reader would read, in order (none decoded yet); with ``stride``,
+            every stride-th of them.
+        streamed: False when the reader cannot list its frames: the recording is read whole,
+            once (``max_frames`` bounds it).
+    """
+
+    path: Path
+    format: str | None
+    options: ReadOptions
+    stems: list[str]
+    streamed: bool
+    _whole: Dataset | None = None
+
+    def chunks(self, size: int) -> Iterator[Dataset]:
+        """Datasets of ``size`` consecutive frames (the last may be shorter), read one at a
+        time: only one chunk's frames are decoded at once."""
+        if size < 1:
+            raise ConfigError(f"chunk size must be at least 1, got {size}")
+        from icpnp.dataset import load_dataset
+
+        for i in range(0, len(self.stems), size):
+            part = self.stems[i : i + size]
+            if self._whole is not None:
+                keep = set(part)
+                frames = [f for f in self._whole.frames if f.stem in keep]
+                yield dataclasses.replace(self._whole, frames=frames)
+                continue
+            yield load_dataset(
+                self.path, self.format, dataclasses.replace(self.options, stems=tuple(part))
+            )
+
+
+def stream_frames(
+    path: str | os.PathLike[str],
+    format: str | None = None,
+    options: ReadOptions | None = None,
+    stride: int = 1,
+) -> FrameStream:
+    """A recording as a stream of frames (see :class:`FrameStream`).
+
+    Readers that list their frames (:attr:`icpnp.dataset.Reader.stems`: the icpnp folder
+    layout, KITTI raw, odometry and KITTI-360) are read a chunk at a time, so memory does not
+    grow with the recording's length; the others are read whole once.
+
+    Raises:
+        DatasetError: the path cannot be read, or no frame is found.
+        ConfigError: ``stride`` below 1.
+    """
+    from icpnp.dataset import load_dataset, reader_of
+
+    if stride < 1:
+        raise ConfigError(f"stride must be at least 1, got {stride}")
+    opts = options or ReadOptions()
+    p = Path(path)
+    reader = reader_of(p, format)
+    if reader.stems is None:
+        whole = load_dataset(p, format, opts)
+        stems = [f.stem for f in whole.frames][::stride]
+        return FrameStream(p, format, opts, stems, False, whole)
+    stems = reader.stems(p, opts)
+    stems = [stems[i] for i in opts.keep(len(stems))][::stride]
+    if not stems:
+        raise DatasetError(f"{p}: no frame to read (a scan with its image or masks)")
+    return FrameStream(p, reader.name, dataclasses.replace(opts, max_frames=None), stems, True)
+
+
+__all__ = ["FrameStream", "choose_and_read", "stream_frames"]

@@ -217,6 +217,15 @@ class Camera:
         return out, J
 
     @cached_property
+    def is_pinhole(self) -> bool:
+        """No distortion: the ``none`` model, or a plumb_bob / rational_polynomial model whose
+        coefficients are all zero (what ROS writes for rectified images). Projection then takes
+        the pinhole path (the same pixels, without the distortion's bookkeeping)."""
+        if self.distortion_model == "none":
+            return True
+        return self.distortion_model != "equidistant" and not any(float(d) != 0.0 for d in self.D)
+
+    @cached_property
     def max_valid_radius(self) -> float:
         """Largest undistorted normalised radius tan(theta) up to which projection is one-to-one.
 
@@ -227,7 +236,7 @@ class Camera:
         model's denominator) and, with tangential terms, the radius inside which they cannot
         make two rays meet (see :meth:`_injective_radius`).
         """
-        if self.distortion_model == "none":
+        if self.is_pinhole:
             return float("inf")
         s = Polynomial([0.0, 1.0])  # s = r^2 (radtan) or theta^2 (equidistant)
         if self.distortion_model == "equidistant":
@@ -297,7 +306,7 @@ class Camera:
     def _project(
         self, p: FloatArray, jacobian: bool
     ) -> tuple[FloatArray, BoolArray, FloatArray | None]:
-        if self.distortion_model == "none":
+        if self.is_pinhole:
             return self._project_pinhole(p, jacobian)
         z = p[:, 2]
         valid = np.isfinite(p).all(axis=1) & (z > MIN_DEPTH_M)
@@ -382,7 +391,7 @@ class Camera:
             yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
             xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
             target = np.stack([xd, yd], axis=1)
-            if self.distortion_model == "none":
+            if self.is_pinhole:
                 return target
             if self.distortion_model == "equidistant":
                 return self._undistort_fisheye(target, 3 * iterations)

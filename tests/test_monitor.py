@@ -226,3 +226,16 @@ def test_too_short_a_recording_is_a_clear_error(tmp_path: Path) -> None:
     cfg = override(CalibrationConfig(), {"monitor.window_frames": 4})
     with pytest.raises(CalibrationError, match="than one window"):
         monitor(root, config=cfg)
+
+
+def test_icpnp_simulate_drive_writes_a_drive_to_monitor(tmp_path: Path) -> None:
+    out = tmp_path / "drive"
+    args = ["simulate-drive", str(out), "--duration", "2", "--knock-time", "1"]
+    args += ["--set", "lidar=os1-32", "--set", "camera=realsense"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "3 frames" in r.output
+    assert (out / "init.yaml").is_file() and (out / "truth.yaml").is_file()
+    assert len(load_dataset(out).frames) == 3
+    r = CliRunner().invoke(app, ["simulate-drive", str(tmp_path / "x"), "--set", "colour=red"])
+    assert r.exit_code == 2 and "colour" in r.output

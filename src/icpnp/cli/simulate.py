@@ -178,3 +178,58 @@ def _object_points(sim: Any) -> Any:
     return np.concatenate(
         [sim.object_points(f.stem, n) for f in sim.dataset.frames for n in f.masks]
     )
+
+
+@app.command("simulate-drive")
+def simulate_drive(
+    out: Annotated[
+        Path,
+        typer.Argument(
+            help="Output folder: the icpnp layout with times.txt, truth.yaml and init.yaml."
+        ),
+    ],
+    seed: Annotated[int, typer.Option(help="Random seed (same seed, same street).")] = 0,
+    duration: Annotated[float, typer.Option(help="Length of the drive, s.")] = 60.0,
+    period: Annotated[float, typer.Option(help="Seconds between frames.")] = 1.0,
+    knock_time: Annotated[
+        float | None, typer.Option(help="When the camera is knocked, s (default: never).")
+    ] = None,
+    knock_rpy: Annotated[
+        tuple[float, float, float],
+        typer.Option(help="The knock's roll, pitch, yaw in lidar axes, deg."),
+    ] = (0.0, 1.0, 0.0),
+    images: Annotated[bool, typer.Option(help="Also render the camera images.")] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", metavar="KEY=VALUE", help="Any drive setting (lidar=os1-32, n_moving=4...)."
+        ),
+    ] = None,
+) -> None:
+    """Simulate a long drive (a street of parked and moving cars) to try [bold]icpnp
+    monitor[/bold] on, optionally with the camera knocked on its mount at a given time.
+
+    Example: [bold]icpnp simulate-drive /tmp/drive --knock-time 30 && icpnp monitor /tmp/drive
+    --init /tmp/drive/init.yaml --out /tmp/monitor[/bold]
+    """
+    from icpnp.dataset.extrinsic import write_extrinsic
+    from icpnp.geometry import perturb_T_cam_lidar
+    from icpnp.simulate.drive import drive_config, drive_truth, write_drive
+
+    setup_logging(30)
+    try:
+        values: dict[str, Any] = {"duration_s": duration, "frame_period_s": period}
+        values |= {"images": images}
+        if knock_time is not None:
+            values |= {"knock_time_s": knock_time, "knock_rpy_deg": tuple(knock_rpy)}
+        for key, value in (parse_sets(set_) or {}).items():
+            values[key.removeprefix("drive.")] = value
+        cfg = drive_config(values)
+        root = write_drive(cfg, seed, out)
+        truth = drive_truth(cfg, seed)
+        # a previous calibration: the truth 1 deg / 3 cm off on each axis
+        T_init = perturb_T_cam_lidar(truth.T_cam_lidar_before, (1.0, -1.0, 1.0), (0.03,) * 3)
+        write_extrinsic(root / "init.yaml", T_init)
+    except IcpnpError as err:
+        fail(str(err))
+    typer.echo(f"wrote {cfg.n_frames} frames to {root} (truth in {root / 'truth.yaml'})")

@@ -14,11 +14,13 @@ import sys
 import typer
 
 from icpnp.cli import (  # noqa: F401  (registers the commands)
+    batch,
     calibrate,
     convert,
     export,
     formats,
     label,
+    monitor,
     rig,
     simulate,
 )

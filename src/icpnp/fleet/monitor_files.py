@@ -3,8 +3,6 @@ self-contained ``monitor.html``."""
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import os
 from html import escape
@@ -14,10 +12,11 @@ from typing import Any
 import numpy as np
 
 from icpnp import __version__
-from icpnp.dataset.files import atomic_write_bytes, atomic_write_text
+from icpnp.dataset.files import atomic_write_text
 from icpnp.fleet.change import AXES, UNITS
 from icpnp.fleet.monitor import MonitorResult
 from icpnp.fleet.plot import VERDICT_COLORS, Marker, Panel, panel_svg
+from icpnp.fleet.tables import kinds_of, write_tables
 from icpnp.geometry import quat_xyzw_from_T
 
 MONITOR_FILES = ("monitor.parquet", "monitor.csv", "monitor.json", "monitor.html")
@@ -63,23 +62,8 @@ def window_rows(result: MonitorResult) -> list[dict[str, Any]]:
 
 
 def write_table(rows: list[dict[str, Any]], base: Path) -> list[Path]:
-    """``base``.parquet (needs pyarrow) and ``base``.csv, each written atomically."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    columns = list(rows[0]) if rows else []
-    table = pa.table({c: [r[c] for r in rows] for c in columns})
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    parquet = base.with_suffix(".parquet")
-    atomic_write_bytes(parquet, sink.getvalue().to_pybytes())
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    csv_path = base.with_suffix(".csv")
-    atomic_write_text(csv_path, text.getvalue())
-    return [parquet, csv_path]
+    """``base``.parquet and ``base``.csv of the windows (:func:`window_rows`)."""
+    return write_tables(base, rows, kinds_of(rows[0]) if rows else [])
 
 
 def summary(result: MonitorResult) -> dict[str, Any]:

@@ -3,16 +3,35 @@ sigma bands, coloured points and vertical markers, for ``monitor.html`` and ``su
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from html import escape
 
 import numpy as np
 
-from icpnp.report.chart import linear_ticks
+VERDICT_COLORS = {"PASS": "#15803d", "WARN": "#d97706", "FAIL": "#b91c1c", "SKIPPED": "#9ca3af"}
+"""Point colours by verdict (the monitor's windows that were not calibrated: SKIPPED)."""
 
-VERDICT_COLORS = {"PASS": "#16a34a", "WARN": "#d97706", "FAIL": "#dc2626", "SKIPPED": "#9ca3af"}
-"""Point colours by verdict."""
+
+def nice_ticks(lo: float, hi: float, max_ticks: int = 5, min_step: float = 0.0) -> list[float]:
+    """Round-number ticks in [lo, hi] (steps 1, 2, 5 times a power of ten, at least
+    ``min_step``)."""
+    span = hi - lo if hi > lo else max(abs(lo), 1.0)
+    raw = max(span / max_ticks, min_step, 1e-12)
+    magnitude = 10.0 ** math.floor(math.log10(raw))
+    step = next(m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw * (1 - 1e-9))
+    step = max(step, min_step)
+    first = math.ceil(lo / step - 1e-9)
+    return [k * step for k in range(first, math.floor(hi / step + 1e-9) + 1)]
+
+
+def tick_text(value: float, ticks: Sequence[float]) -> str:
+    """A tick's label with as many decimals as the ticks' step needs (no "-0.00")."""
+    step = ticks[1] - ticks[0] if len(ticks) > 1 else abs(value) or 1.0
+    digits = max(0, -math.floor(math.log10(step) + 1e-9))
+    text = f"{value:.{digits}f}"
+    return "0" if float(text) == 0 else text
 
 
 @dataclass
@@ -42,10 +61,6 @@ class Panel:
     markers: list[Marker] = field(default_factory=list)
     truth: tuple[Sequence[float], Sequence[float]] | None = None
     x_label: str = "time, s"
-
-
-def _fmt(v: float) -> str:
-    return f"{v:.4g}"
 
 
 def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
@@ -82,18 +97,20 @@ def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
         f' <tspan font-weight="400" fill="#555">({escape(p.unit)})</tspan></text>',
         f'<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#ccc"/>',
     ]
-    for t in linear_ticks(y0, y1, 5):
+    yticks = nice_ticks(y0, y1, 5)
+    for t in yticks:
         yy = sy(t)
         out.append(
             f'<line x1="{left}" x2="{left + pw}" y1="{yy:.1f}" y2="{yy:.1f}" stroke="#eee"/>'
             f'<text x="{left - 4}" y="{yy + 4:.1f}" font-size="10" text-anchor="end">'
-            f"{_fmt(t)}</text>"
+            f"{tick_text(t, yticks)}</text>"
         )
-    for t in linear_ticks(x0, x1, 6):
+    xticks = nice_ticks(x0, x1, 6)
+    for t in xticks:
         xx = sx(t)
         out.append(
             f'<text x="{xx:.1f}" y="{top + ph + 14}" font-size="10" text-anchor="middle">'
-            f"{_fmt(t)}</text>"
+            f"{tick_text(t, xticks)}</text>"
         )
     out.append(
         f'<text x="{left + pw / 2}" y="{height - 4}" font-size="10" text-anchor="middle" '
@@ -128,4 +145,4 @@ def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
     return "".join(out)
 
 
-__all__ = ["VERDICT_COLORS", "Marker", "Panel", "panel_svg"]
+__all__ = ["VERDICT_COLORS", "Marker", "Panel", "nice_ticks", "panel_svg", "tick_text"]

@@ -146,11 +146,12 @@ _PLOT = (62.0, 28.0, _W - 28.0, _H - 34.0)  # x0, y0, x1, y1
 
 
 def _y_range(points: Sequence[Point]) -> tuple[float, float]:
-    """Every value, and the ±1σ of the PASS and WARN ones (a WARN's sigmas are within the FAIL
-    limits): a FAIL's bar, up to the huge sigma of an undetermined direction, runs off the plot
-    (clipped) rather than squash every other point into a line."""
-    lows = [p.y - (p.sigma or 0.0) if p.verdict != "FAIL" else p.y for p in points]
-    highs = [p.y + (p.sigma or 0.0) if p.verdict != "FAIL" else p.y for p in points]
+    """The PASS and WARN values with their ±1σ (every value when there is no PASS or WARN): a
+    FAIL result, which may be anywhere (a wrong minimum 170 deg away), runs off the plot (clipped,
+    listed in the table) rather than squash the trusted points into a line."""
+    trusted = [p for p in points if p.verdict != "FAIL"] or list(points)
+    lows = [p.y - (p.sigma or 0.0) if p.verdict != "FAIL" else p.y for p in trusted]
+    highs = [p.y + (p.sigma or 0.0) if p.verdict != "FAIL" else p.y for p in trusted]
     lo, hi = min(lows), max(highs)
     pad = 0.08 * (hi - lo) if hi > lo else max(abs(lo) * 0.01, 1e-3)
     return lo - pad, hi + pad
@@ -395,6 +396,7 @@ def render_summary(manifest: Manifest, rows: Sequence[dict[str, Any]], out: Path
     legend = "".join(
         f'<span><i class="dot" style="background:{c}"></i>{v}</span>'
         for v, c in VERDICT_COLORS.items()
+        if v in ("PASS", "WARN", "FAIL")
     )
     sections = "".join(
         _rig_section(rig, members, manifest.time_kind, k)

@@ -282,6 +282,68 @@ def test_a_worker_killed_mid_task_loses_no_recording(fleet, tmp_path, worker_ret
     assert len(outcome.rows) == 3
 
 
+def _wait_for(path: Path, procs: list[subprocess.Popen], timeout_s: float = 60.0) -> None:
+    end = time.monotonic() + timeout_s
+    while not path.exists():
+        dead = [p for p in procs if p.poll() is not None]
+        assert not dead and time.monotonic() < end, f"the dask processes did not start: {dead}"
+        time.sleep(0.1)
+
+
+def test_an_existing_cluster_by_its_address_gives_the_same_results(fleet, tmp_path):
+    """A scheduler and a worker started as on a real cluster (``dask scheduler``, ``dask
+    worker``, on the loopback interface), then ``--scheduler ADDRESS``: the same rows as the
+    embedded cluster's, the tasks run in that worker."""
+    sched_file = tmp_path / "scheduler.json"
+    dask = [sys.executable, "-m", "dask"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [
+        subprocess.Popen(
+            [*dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--scheduler-file", str(sched_file)], **quiet,
+        )
+    ]  # fmt: skip
+    try:
+        _wait_for(sched_file, procs)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(
+            subprocess.Popen(
+                [*dask, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                 "--no-dashboard", "--host", "127.0.0.1"], **quiet,
+            )
+        )  # fmt: skip
+        import distributed
+
+        with distributed.Client(address, timeout=30) as client:
+            client.wait_for_workers(1, timeout=60)
+            theirs = set(client.scheduler_info()["workers"])
+        same = {"set": ["quality.max_init_offset_m=2.5"]}  # as the fleet manifest's defaults
+        doc = {
+            "recordings": [
+                {"id": n, "path": str(fleet.data[n]), **same} for n in ("good0", "corrupt")
+            ]
+        }
+        manifest = tmp_path / "m.yaml"
+        manifest.write_text(yaml.safe_dump(doc))
+        outcome = run_batch(
+            read_manifest(manifest), tmp_path / "out", scheduler=address, report=False
+        )
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+    rows = _rows(outcome)
+    ref = _rows(fleet.outcome)
+    assert rows["good0"]["status"] == "done" and rows["good0"]["worker"] in theirs
+    np.testing.assert_allclose(_T_of(rows["good0"]), _T_of(ref["good0-data"]), rtol=0, atol=1e-9)
+    assert rows["good0"]["verdict"] == ref["good0-data"]["verdict"]
+    assert (
+        rows["corrupt"]["status"] == "bad-input"
+        and rows["corrupt"]["error"] == ref["corrupt"]["error"]
+    )
+
+
 # -- the manifest ---------------------------------------------------------------------------
 
 

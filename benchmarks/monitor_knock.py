@@ -83,6 +83,17 @@ def _run_seed(job: tuple[int, list[float], argparse.Namespace]) -> list[dict[str
     return [_run(seed, knock, args) for knock in knocks]
 
 
+def _steady_rate(res, stamps: list[float]) -> float | None:
+    """Recording seconds per wall second from the second window to the last (reading the
+    frames included): what a long drive tends to, the first window being a whole calibration
+    from the start (~5x a warm window). ``stamps``: the wall clock at each progress call,
+    which comes once a warm window is done."""
+    if len(res.windows) < 3 or len(stamps) != len(res.windows):
+        return None
+    span = res.windows[-1].time_s - res.windows[1].time_s
+    return span / (stamps[-1] - stamps[1])
+
+
 def _run(seed: int, knock: float, args: argparse.Namespace) -> dict[str, object]:
     cfg = drive_config(_drive(seed, knock, args))
     truth = drive_truth(cfg, seed)
@@ -93,7 +104,13 @@ def _run(seed: int, knock: float, args: argparse.Namespace) -> dict[str, object]
         rng.choice([-1.0, 1.0], 3) * 0.05,
     )
     t0 = time.perf_counter()
-    res = monitor(_folder(Path(args.work), seed, knock), T_init=T_init, config=CalibrationConfig())
+    stamps: list[float] = []
+    res = monitor(
+        _folder(Path(args.work), seed, knock),
+        T_init=T_init,
+        config=CalibrationConfig(),
+        progress=lambda text: stamps.append(time.perf_counter()),
+    )
     wall = time.perf_counter() - t0
     e = error_lidar_axes(truth.T_cam_lidar_after, truth.T_cam_lidar_before)
     true_change = np.r_[np.degrees(e[:3]), e[3:]]
@@ -116,6 +133,7 @@ def _run(seed: int, knock: float, args: argparse.Namespace) -> dict[str, object]
         if first
         else None,
         "realtime_factor": res.duration_s / wall,
+        "steady_realtime_factor": _steady_rate(res, stamps),
         "wall_s": wall,
         "changes": [c.describe() for c in res.detection.changes],
     }
@@ -177,12 +195,13 @@ def main() -> None:
         if not rs:
             continue
         rt = [r["realtime_factor"] for r in rs]
+        st = [r["steady_realtime_factor"] for r in rs if r.get("steady_realtime_factor")]
+        rt_text = f"{np.median(rt):.2f} ({min(rt):.2f})"
+        if st:
+            rt_text += f"; {np.median(st):.2f} ({min(st):.2f}) after the first window"
         false = sum(r["false_alarms"] for r in rs)
         if knock == 0:
-            print(
-                f"| steady | - | - | {false} in {len(rs)} drives | - | - | "
-                f"{np.median(rt):.2f} ({min(rt):.2f}) |"
-            )
+            print(f"| steady | - | - | {false} in {len(rs)} drives | - | - | {rt_text} |")
             continue
         det = [r for r in rs if r["detected"]]
         delays = [r["delay_s"] for r in det]
@@ -192,7 +211,7 @@ def main() -> None:
         er = f"{np.median(err):.3f}" if err else "-"
         print(
             f"| {knock:g} deg knock | {len(det)}/{len(rs)} | {dl} | {false} | {er} | "
-            f"{axis}/{len(det)} | {np.median(rt):.2f} ({min(rt):.2f}) |"
+            f"{axis}/{len(det)} | {rt_text} |"
         )
 
 

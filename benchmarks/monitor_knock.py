@@ -94,6 +94,11 @@ def _steady_rate(res, stamps: list[float]) -> float | None:
     return span / (stamps[-1] - stamps[1])
 
 
+def _prepare_seed(job: tuple[int, argparse.Namespace]) -> int:
+    _prepare(*job)
+    return job[0]
+
+
 def _run(seed: int, knock: float, args: argparse.Namespace) -> dict[str, object]:
     cfg = drive_config(_drive(seed, knock, args))
     truth = drive_truth(cfg, seed)
@@ -154,6 +159,7 @@ def main() -> None:
         help="seconds between frames (1.0: a 10 Hz drive read with --stride 10)",
     )
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--prepare-only", action="store_true", help="write the drives, run no monitor")
     ap.add_argument("--work", default="/tmp/icpnp-monitor-bench")
     args = ap.parse_args()
     work = Path(args.work)
@@ -166,6 +172,11 @@ def main() -> None:
             done.add((r["seed"], r["knock_deg"]))
     seeds = range(args.first_seed, args.first_seed + args.seeds)
     cases = (0.0, args.big, args.small)
+    if args.prepare_only:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            for seed in pool.imap_unordered(_prepare_seed, [(s, args) for s in seeds]):
+                print(f"seed {seed}: drives written", flush=True)
+        return
     jobs = [(s, [k for k in cases if (s, k) not in done], args) for s in seeds]
     jobs = [j for j in jobs if j[1]]
     with mp.get_context("spawn").Pool(args.jobs) as pool:

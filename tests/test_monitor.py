@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import gc
 import json
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -34,12 +36,38 @@ def _series(n: int, step_at: int | None, step: np.ndarray, seed: int = 0, sigma:
     return times, values, sig
 
 
+def _overlapping(n: int, window: int, every: int, seed: int, sigma_frame: float = 0.1):
+    """Windows of ``window`` frames every ``every`` frames: each estimate the mean of its
+    frames' errors, so that windows that share frames are correlated (as the monitor's are)."""
+    rng = np.random.default_rng(seed)
+    frames = rng.normal(0.0, sigma_frame, (n * every + window, 6))
+    csum = np.vstack([np.zeros(6), np.cumsum(frames, axis=0)])
+    ends = np.arange(n) * every + window
+    values = (csum[ends] - csum[ends - window]) / window
+    sig = np.full((n, 6), sigma_frame / np.sqrt(window))
+    return ends.astype(float), values, sig
+
+
 def test_a_steady_series_raises_no_alarm() -> None:
     cfg = MonitorConfig()
     for seed in range(20):
         times, values, sig = _series(60, None, np.zeros(6), seed)
         det = detect_changes(times, values, sig, np.ones(60, bool), cfg)
         assert det.changes == [], (seed, det.changes)
+
+
+@pytest.mark.parametrize("every", [5, 2, 1])
+def test_overlapping_windows_raise_no_more_alarms_than_independent_ones(every: int) -> None:
+    """Windows that share frames are weighed as the independent windows they amount to: 30,000
+    steady windows of 10 frames every 5, 2 or 1 frames raise no alarm (their sums, unweighed,
+    vary like those of 2, 5 or 10 times as many independent windows)."""
+    cfg = MonitorConfig(
+        window_frames=10, every_frames=every, sigma_floor_deg=0.0, sigma_floor_m=0.0
+    )
+    for seed in range(5):
+        times, values, sig = _overlapping(6000, 10, every, seed)
+        det = detect_changes(times, values, sig, np.ones(len(times), bool), cfg)
+        assert det.changes == [], (every, seed, [c.describe() for c in det.changes])
 
 
 def test_a_step_is_found_with_its_onset_axis_and_size() -> None:
@@ -51,7 +79,27 @@ def test_a_step_is_found_with_its_onset_axis_and_size() -> None:
     assert c.axis == "pitch" and c.onset_window == 20 and 20 <= c.alarm_window <= 22
     assert c.onset_after_s == times[19] and c.onset_time_s == times[20]
     assert c.settled and abs(c.size - 0.5) < 0.05
-    assert "pitch changed by +0.5" in c.describe()
+    assert f"pitch changed by {c.size:+.3f} deg" in c.describe()
+
+
+def test_one_weak_window_in_the_baseline_does_not_blind_the_detector() -> None:
+    """A WARN window with a sigma 50x the others' among the baseline's windows: the step is still
+    found (with the mean of the pool's variances it never was, and the baseline crept to it)."""
+    step = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    for knock_at in (5, 8, 12):
+        times, values, sig = _series(40, knock_at, step)
+        sig[1] = 2.5
+        det = detect_changes(times, values, sig, np.ones(40, bool), MonitorConfig())
+        assert len(det.changes) == 1 and det.changes[0].axis == "pitch", knock_at
+        assert knock_at <= det.changes[0].alarm_window <= knock_at + 3
+
+
+def test_windows_with_nan_sigmas_are_left_out() -> None:
+    times, values, sig = _series(30, None, np.zeros(6))
+    sig[10, 2] = np.nan
+    values[10, 2] = 3.0
+    det = detect_changes(times, values, sig, np.ones(30, bool), MonitorConfig())
+    assert det.changes == [] and np.isnan(det.z[10]).all()
 
 
 def test_a_second_change_is_found_after_the_new_baseline_and_bad_windows_are_skipped() -> None:
@@ -71,8 +119,8 @@ def test_a_given_reference_is_used_from_the_first_window() -> None:
     times, values, sig = _series(10, None, np.zeros(6))
     values[:, 2] += 1.0  # the camera sits 1 deg of yaw away from the fleet's calibration
     det = detect_changes(times, values, sig, np.ones(10, bool), MonitorConfig(), np.zeros(6))
-    # one window alone never raises a change: the second one does
-    assert det.changes and det.changes[0].axis == "yaw" and det.changes[0].alarm_window == 1
+    # one window alone, or the two that share frames, never raise a change: the third does
+    assert det.changes and det.changes[0].axis == "yaw" and det.changes[0].alarm_window == 2
 
 
 # --- the drive simulator ----------------------------------------------------------------------
@@ -149,7 +197,7 @@ def test_reading_a_window_decodes_only_its_frames(tmp_path: Path) -> None:
 # --- the monitor ------------------------------------------------------------------------------
 
 DRIVE = {
-    "duration_s": 12.0,
+    "duration_s": 14.0,
     "frame_period_s": 1.0,
     "lidar": "os1-64",
     "camera": "realsense",
@@ -176,19 +224,26 @@ def test_icpnp_monitor_finds_a_knock_reading_one_chunk_at_a_time(
     init = tmp_path / "init.yaml"
     write_extrinsic(init, perturb_T_cam_lidar(truth.T_cam_lidar_before, (1, 1, -1), (0.03,) * 3))
     decoded: list[int] = []
-    chunks = stream_module.FrameStream.chunks
+    alive: list[int] = []  # at each read: scans of earlier reads still held
+    scans: list[weakref.ref] = []
+    read = stream_module.FrameStream.read
 
-    def counting(self, size):  # what each read decodes
-        for chunk in chunks(self, size):
-            decoded.append(len(chunk.frames))
-            yield chunk
+    def counting(self, part):
+        gc.collect()
+        alive.append(sum(ref() is not None for ref in scans))
+        chunk = read(self, part)
+        decoded.append(len(chunk.frames))
+        scans.extend(weakref.ref(f.cloud) for f in chunk.frames)
+        return chunk
 
-    monkeypatch.setattr(stream_module.FrameStream, "chunks", counting)
+    monkeypatch.setattr(stream_module.FrameStream, "read", counting)
     out = tmp_path / "out"
     args = ["monitor", str(root), "--out", str(out), "--init", str(init), *MONITOR, "--quiet"]
     r = CliRunner().invoke(app, [*args, "--fail-on-change"])
     assert r.exit_code == 1, r.output  # a change was found
-    assert decoded and max(decoded) <= 2  # never more than one chunk of scans at once
+    # one chunk decoded at a time; scans held: the first window's (4), then none but a chunk's
+    assert len(decoded) == -(-cfg.n_frames // 2) and max(decoded) <= 2, decoded
+    assert max(alive) <= 4 and alive[-1] == 0, alive
     for name in ("monitor.parquet", "monitor.csv", "monitor.json", "monitor.html"):
         assert (out / name).is_file()
     rows = pq.read_table(out / "monitor.parquet").to_pylist()
@@ -199,7 +254,8 @@ def test_icpnp_monitor_finds_a_knock_reading_one_chunk_at_a_time(
     assert len(doc["changes"]) == 1, doc["changes"]
     change = doc["changes"][0]
     true = np.degrees(error_lidar_axes(truth.T_cam_lidar_after, truth.T_cam_lidar_before)[:3])
-    assert change["axis"] == "yaw" and 6.0 <= change["alarm_time_s"] <= 11.0
+    # (three windows at least: the one that straddles the knock, then two more)
+    assert change["axis"] == "yaw" and 9.0 <= change["alarm_time_s"] <= 14.0
     assert abs(change["sizes"][2] - true[2]) < 0.4
     assert sum(r["change_flagged"] for r in rows) == 1
     # the windows before the knock and wholly after it: close to the truth of their time
@@ -218,12 +274,74 @@ def test_icpnp_monitor_finds_a_knock_reading_one_chunk_at_a_time(
     assert (out / "monitor.json").read_bytes() == before
 
 
+WINDOWS_4_2 = {"monitor.window_frames": 4, "monitor.every_frames": 2, "monitor.baseline_windows": 2}
+
+
+def test_chunks_without_masks_or_with_a_corrupt_scan_are_skipped_not_fatal(tmp_path: Path) -> None:
+    """A stretch of road with no masked object, and a truncated scan: the monitor goes on, the
+    windows there are short of frames or skipped, and the result says what was skipped."""
+    import shutil
+
+    from icpnp.fleet.monitor import monitor
+
+    cfg = drive_config(SMALL | {"duration_s": 11.0})
+    root = write_drive(cfg, 4, tmp_path / "drive")
+    for k in (6, 7):  # a chunk of two frames without masks
+        shutil.rmtree(root / "masks" / f"{k:06d}")
+    scan = root / "lidar" / "000009.pcd"
+    scan.write_bytes(scan.read_bytes()[:200])
+    truth = drive_truth(cfg, 4)
+    T_init = perturb_T_cam_lidar(truth.T_cam_lidar_before, (1, -1, 1), (0.03,) * 3)
+    res = monitor(root, T_init=T_init, config=override(CalibrationConfig(), WINDOWS_4_2))
+    assert res.n_skipped == 1 and "000009.pcd" in res.skipped[0], res.skipped
+    assert res.frames_read == cfg.n_frames - 2 - 2  # the unmasked two, the corrupt chunk's two
+    assert res.windows[0].verdict in ("PASS", "WARN")
+    stems = {(w.first_stem, w.last_stem) for w in res.windows}
+    assert all("000006" not in pair and "000007" not in pair for pair in stems)
+
+
+def test_windows_that_keep_failing_are_calibrated_from_the_start_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Warm solves that FAIL (as after a knock too big for them to follow): after
+    ``reacquire_after_windows`` of them, a window is calibrated in full again."""
+    import dataclasses
+
+    from icpnp.fleet import monitor as monitor_module
+    from icpnp.verdict import FAIL, Check
+
+    cfg = drive_config(SMALL | {"duration_s": 13.0})
+    root = write_drive(cfg, 6, tmp_path / "drive")
+    truth = drive_truth(cfg, 6)
+    real_solve = monitor_module.solve
+    calls = []
+
+    def failing_solve(*args, **kwargs):
+        result = real_solve(*args, **kwargs)
+        calls.append(1)
+        if 2 <= len(calls) <= 3:  # the second and third warm windows fail
+            failed = Check("made-to-fail", FAIL, "made to fail")
+            return dataclasses.replace(result, checks=[*result.checks, failed])
+        return result
+
+    monkeypatch.setattr(monitor_module, "solve", failing_solve)
+    T_init = perturb_T_cam_lidar(truth.T_cam_lidar_before, (1, -1, 1), (0.03,) * 3)
+    res = monitor_module.monitor(
+        root, T_init=T_init, config=override(CalibrationConfig(), WINDOWS_4_2)
+    )
+    kinds = [("full" if w.full else "warm", w.verdict) for w in res.windows]
+    assert kinds[0][0] == "full" and kinds[1][0] == "warm", kinds
+    assert kinds[2] == kinds[3] == ("warm", "FAIL"), kinds
+    assert kinds[4][0] == "full" and kinds[4][1] in ("PASS", "WARN"), kinds
+    assert all(k == "warm" for k, _ in kinds[5:]) and len(kinds) >= 6, kinds
+
+
 def test_too_short_a_recording_is_a_clear_error(tmp_path: Path) -> None:
     from icpnp.errors import CalibrationError
     from icpnp.fleet.monitor import monitor
 
     root = write_drive(drive_config(SMALL | {"duration_s": 1.0}), 0, tmp_path / "drive")
-    cfg = override(CalibrationConfig(), {"monitor.window_frames": 4})
+    cfg = override(CalibrationConfig(), {"monitor.window_frames": 4, "monitor.every_frames": 2})
     with pytest.raises(CalibrationError, match="than one window"):
         monitor(root, config=cfg)
 
@@ -239,3 +357,9 @@ def test_icpnp_simulate_drive_writes_a_drive_to_monitor(tmp_path: Path) -> None:
     assert len(load_dataset(out).frames) == 3
     r = CliRunner().invoke(app, ["simulate-drive", str(tmp_path / "x"), "--set", "colour=red"])
     assert r.exit_code == 2 and "colour" in r.output
+    # never into a folder that holds something (another drive's frames would mix), nor a file
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2 and "not empty" in r.output and "Traceback" not in r.output
+    (tmp_path / "afile").write_text("x")
+    r = CliRunner().invoke(app, ["simulate-drive", str(tmp_path / "afile"), "--duration", "1"])
+    assert r.exit_code == 2 and "afile" in r.output and "Traceback" not in r.output

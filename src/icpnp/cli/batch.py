@@ -164,6 +164,14 @@ def batch(
             )
     except IcpnpError as err:
         fail(str(err))
+    except KeyboardInterrupt:
+        fail(f"{out}: interrupted; the recordings that finished are kept (rerun to resume)", 130)
+    except (OSError, TimeoutError) as err:  # the cluster went away (CommClosedError is one)
+        fail(
+            f"{out}: the batch stopped: {type(err).__name__}: {err}; the recordings that "
+            "finished are kept (rerun to resume)",
+            1,
+        )
     if not quiet:
         print_outcome(outcome, out)
 

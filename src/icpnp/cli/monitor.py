@@ -26,7 +26,9 @@ def monitor(
     ],
     init: Annotated[
         Path | None,
-        typer.Option(help="Initial guess of the first window (extrinsic YAML).", show_default=False),
+        typer.Option(
+            help="Initial guess of the first window (extrinsic YAML).", show_default=False
+        ),
     ] = None,
     mounting: Annotated[
         str | None, typer.Option(help="Without --init: the mounting code (default +x-z).")

@@ -213,6 +213,8 @@ def simulate_drive(
     --init /tmp/drive/init.yaml --out /tmp/monitor[/bold]
     """
     from icpnp.dataset.extrinsic import write_extrinsic
+    from icpnp.dataset.files import check_output_folder
+    from icpnp.errors import DatasetError
     from icpnp.geometry import perturb_T_cam_lidar
     from icpnp.simulate.drive import drive_config, drive_truth, write_drive
 
@@ -225,6 +227,12 @@ def simulate_drive(
         for key, value in (parse_sets(set_) or {}).items():
             values[key.removeprefix("drive.")] = value
         cfg = drive_config(values)
+        check_output_folder(out, ("lidar", "masks", "images", "times.txt", "truth.yaml"))
+        if out.is_dir() and any(out.iterdir()):
+            raise DatasetError(
+                f"{out}: the folder is not empty; a drive is written into a new or empty folder "
+                "(frames of another drive would mix with it)"
+            )
         root = write_drive(cfg, seed, out)
         truth = drive_truth(cfg, seed)
         # a previous calibration: the truth 1 deg / 3 cm off on each axis

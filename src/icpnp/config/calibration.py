@@ -425,17 +425,43 @@ class MonitorConfig(Section):
     """CUSUM allowance k: standardised departures below this do not accumulate (sigmas); the
     detector is tuned to changes of 2k sigmas and more."""
     cusum_threshold_sigma: PosFloat = 8.0
-    """CUSUM decision threshold h: a change is flagged when a departure's sum exceeds it (six
-    axes, two sides: kept high so that a steady drive of thousands of windows stays quiet)."""
+    """CUSUM decision threshold h: a change is flagged when a departure's sum exceeds it. The
+    departures are counted at the weight of independent windows (overlapping windows share
+    frames: ``z * sqrt(every_frames / window_frames)``), so the false alarm rate does not depend
+    on the overlap. With k = 1 and h = 8, a sum of independent standard normal departures runs
+    about 4e7 windows between false alarms (Siegmund's approximation), so six axes and two
+    sides about 4e6; h = 6 would give ~7e4 (100 hours of windows every 5 s)."""
     cusum_clip_sigma: PosFloat = 6.0
-    """A window's standardised departure counts at most this much: one wild window alone
-    never raises a change (with the defaults, two windows at least)."""
+    """A window's standardised departure counts at most this much: one wild window, or the
+    two that share a stretch of bad frames, never raise a change alone (with the defaults,
+    three windows at least)."""
     min_window_observations: Annotated[int, Range(ge=1)] = 4
     """A window with fewer observations is not calibrated (too little to judge a change)."""
     frame_observations: Annotated[int, Range(ge=1)] = 3
     """Objects used per frame at most, chosen before their points are looked for (whole in
     view, big enough, then the most varied: :func:`icpnp.selection.choose_observations`): a
     street frame has a dozen masked cars, and a window of them is plenty."""
+    reacquire_after_windows: Annotated[int, Range(ge=1)] = 2
+    """After this many warm windows in a row that FAIL (or whose solve fails), the next
+    window is calibrated from the start again (far starts from the last good result): a knock
+    too big for the warm solve to follow is found, not lost."""
+    baseline_pool_windows: Annotated[int, Range(ge=1)] = 200
+    """The baseline (without ``--reference``) is the median of at most this many windows: each
+    window joins it ``baseline_windows`` windows after it was compared with it, until the pool
+    is full; then it stays (a slow creep is then found too)."""
+
+    def problems(self) -> list[str]:
+        if self.every_frames > self.window_frames:
+            return [
+                f"every_frames: {self.every_frames} is more than window_frames "
+                f"({self.window_frames}): frames between the windows would be read for nothing"
+            ]
+        if self.baseline_pool_windows < self.baseline_windows:
+            return [
+                f"baseline_pool_windows: {self.baseline_pool_windows} is below "
+                f"baseline_windows ({self.baseline_windows})"
+            ]
+        return []
 
 
 @dataclass(frozen=True)

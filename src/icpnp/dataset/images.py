@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.dataset.limits import charge, check_image_size, quiet_stderr
+from icpnp.dataset.listing import cached_listing
 from icpnp.errors import DatasetError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -307,6 +308,7 @@ def read_instance_ids(
     return np.asarray(img)
 
 
+@cached_listing
 def by_stem(folder: Path, suffixes: tuple[str, ...] = IMAGE_SUFFIXES) -> dict[str, Path]:
     """Files of ``folder`` with one of ``suffixes`` (case-insensitive), by stem; hidden files
     skipped. Two files of one stem are an error (which one would be the frame's?)."""

@@ -536,17 +536,22 @@ def run_batch(
     from icpnp.fleet.summary import write_outputs
 
     require_fleet()
-    out = check_batch_output(out_dir, manifest)
+    # absolute: the workers of a cluster have their own working directories
+    out = check_batch_output(out_dir, manifest).resolve()
     shown = progress or _NoProgress()
     earlier = {r.id: read_row(out, r) for r in manifest.recordings}
     pending = [r for r in manifest.recordings if needs_run(earlier[r.id], r, force, retry_failed)]
     shown.planned(len(pending), len(manifest.recordings) - len(pending))
     rows: dict[str, dict[str, Any]] = {}
     if pending:
-        out.mkdir(parents=True, exist_ok=True)
-        for rec in pending:  # a fresh count of starts for this batch
-            (out / RECORDINGS / rec.id / ATTEMPTS_FILE).unlink(missing_ok=True)
         with connect(scheduler, workers, worker_retries, worker_env) as client:
+            out.mkdir(parents=True, exist_ok=True)  # (not before: an unreachable scheduler)
+            for rec in pending:
+                folder = out / RECORDINGS / rec.id
+                (folder / ATTEMPTS_FILE).unlink(missing_ok=True)  # a fresh count of starts
+                # a rerun replaces the row first: if it is cut off, the next run redoes it
+                # rather than keep a done row over a half-rewritten folder
+                (folder / ROW_FILE).unlink(missing_ok=True)
             in_flight = None if scheduler else workers  # a cluster of our own: one each
             rows = _run_tasks(client, pending, out, report, shown, in_flight)
     final = [_filed(rows.get(r.id) or earlier[r.id] or {}, r) for r in manifest.recordings]

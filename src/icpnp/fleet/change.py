@@ -6,12 +6,21 @@ reference) on six axes, rotation about the lidar axes (roll, pitch, yaw, degrees
 translation in them (x, y, z, metres), the axes of the calibration's covariance. The departure
 on each axis is standardised by the window's own sigma (with a floor added in quadrature: a
 window's estimate also moves with the objects it happened to see) and fed to a two-sided CUSUM
-(Page 1954): ``S+ = max(0, S+ + z - k)``, ``S- = max(0, S- - z - k)``, with each ``z`` clipped
-to ``cusum_clip_sigma``. A change is flagged when a sum exceeds ``h``: a departure of a few
-sigmas that persists over windows, never one wild window.
-Its onset is the window after the sum last stood at zero, and its size the mean departure from
-the onset to the alarm. After a change the baseline is taken again from the next windows, so a
-second knock is found as well.
+(Page 1954): ``S+ = max(0, S+ + w z - k)``, ``S- = max(0, S- - w z - k)``, with each ``z``
+clipped to ``cusum_clip_sigma``. Overlapping windows share frames, so their departures are
+correlated: the sum of n windows that each share half their frames varies like that of 2n
+independent ones. Each is weighed ``w = sqrt(every / window)``, the variance of the sum is then
+that of independent windows, and the threshold means the same whatever the overlap. A change
+is flagged when a sum exceeds ``h``: a departure of a few sigmas that persists over windows,
+never one wild window.
+
+The baseline is the median of the first ``baseline_windows`` windows, growing with later ones
+while nothing builds up (up to ``baseline_pool_windows``), and its own error counts in ``z``
+(with the median of its windows' variances: one weak window does not blind the detector).
+A change's onset is the window after the sum last stood at zero, and its size the new baseline
+minus the old (or the mean departure from the onset to the alarm when the recording ends
+first). After a change the baseline is taken again from the windows that start after the alarm,
+so a second knock is found as well.
 """
 
 from __future__ import annotations
@@ -37,8 +46,9 @@ class Change:
         axis: the axis whose CUSUM raised the alarm (``roll`` .. ``z``).
         alarm_window / alarm_time_s: the window that raised it and its time.
         onset_window / onset_time_s: the first window of the change (after the sum last stood
-            at zero), and its time; ``onset_after_s``: the time of the window before it (the
-            change happened between the two).
+            at zero), and its (last frame's) time; ``onset_after_s``: the first frame's time of
+            the window used before it (NaN when there is none): the change happened between
+            the two (a window that holds only a few frames after it may not move the sums).
         size: the change on ``axis`` (degrees or metres); ``size_sigma``: the same in sigmas.
         sizes: the change on all six axes (degrees, degrees, degrees, m, m, m).
         settled: the sizes are the new baseline minus the old (the windows after the change
@@ -128,6 +138,7 @@ def detect_changes(
     floor = np.array([cfg.sigma_floor_deg] * 3 + [cfg.sigma_floor_m] * 3)
     # overlapping windows share frames: n of them weigh as n * every / window independent ones
     share = min(1.0, cfg.every_frames / cfg.window_frames)
+    weight = float(np.sqrt(share))
     base = np.full((n, 6), np.nan)
     z = np.full((n, 6), np.nan)
     s_pos = np.zeros((n, 6))
@@ -136,22 +147,27 @@ def detect_changes(
     k, h = cfg.cusum_drift_sigma, cfg.cusum_threshold_sigma
     fixed = None if reference is None else np.asarray(reference, float)
     pool: list[int] = []  # the windows the baseline is the median of
-    suspect: list[int] = []  # windows since the sums last stood at zero (not in the pool yet)
     after = -np.inf  # a new baseline's windows start after this time
     sp, sn = np.zeros(6), np.zeros(6)
     zero_pos = np.full(6, -1)  # the last window where each sum stood at zero
     zero_neg = np.full(6, -1)
     since: list[int] = []  # windows compared with the current baseline
     used: list[int] = []  # every window the detector used, in order
+    sig = np.asarray(sigmas, float)
+    usable = (
+        np.asarray(valid, bool) & np.isfinite(values).all(axis=1) & np.isfinite(sig).all(axis=1)
+    )
+    current, var_base = np.zeros(6), np.zeros(6)
     for i in range(n):
-        if not valid[i] or not np.all(np.isfinite(values[i])):
+        if not usable[i]:
             s_pos[i], s_neg[i] = sp, sn
             continue
         used.append(i)
-        sd2 = np.asarray(sigmas[i], float) ** 2 + floor**2
+        sd2 = sig[i] ** 2 + floor**2
         if fixed is None and len(pool) < cfg.baseline_windows:
             if starts[i] > after:  # not a window that straddles the last change
                 pool.append(i)
+                current, var_base = _baseline(values, sig, pool, floor, share)
                 if len(pool) == cfg.baseline_windows:
                     sp, sn = np.zeros(6), np.zeros(6)
                     zero_pos[:] = i
@@ -163,14 +179,9 @@ def detect_changes(
             continue
         if fixed is not None:
             current, var_base = fixed, np.zeros(6)
-        else:
-            # the baseline's own error: the median of the pool's windows (1.57 sigma^2 / n)
-            current = np.median(values[pool], axis=0)
-            pool_sd2 = np.mean(np.asarray(sigmas[pool], float) ** 2, axis=0) + floor**2
-            var_base = 1.57 * pool_sd2 / max(len(pool) * share, 1.0)
         base[i] = current
         z[i] = (values[i] - current) / np.sqrt(sd2 + var_base)
-        zc = np.clip(z[i], -cfg.cusum_clip_sigma, cfg.cusum_clip_sigma)
+        zc = weight * np.clip(z[i], -cfg.cusum_clip_sigma, cfg.cusum_clip_sigma)
         sp = np.maximum(0.0, sp + zc - k)
         sn = np.maximum(0.0, sn - zc - k)
         since.append(i)
@@ -179,11 +190,16 @@ def detect_changes(
         s_pos[i], s_neg[i] = sp, sn
         over = np.maximum(sp, sn)
         if over.max() <= h:
-            suspect.append(i)
-            if over.max() == 0.0 and fixed is None:  # nothing building up: the baseline grows
-                pool += suspect
-            if over.max() == 0.0:
-                suspect = []
+            # the baseline grows with the windows compared with it, each once it is
+            # baseline_windows windows old: a change has that long to build up before its
+            # windows join, and then they are a minority of the median's for as long again
+            if fixed is None and len(pool) < cfg.baseline_pool_windows:
+                lag = len(since) - 1 - cfg.baseline_windows
+                if lag >= 0:
+                    pool.append(since[lag])
+                    current, var_base = _baseline(values, sig, pool, floor, share)
+                    if found and len(pool) <= SETTLE_POOLS * cfg.baseline_windows:
+                        found[-1]["new_baseline"] = current  # the change's size, settling
             continue
         a = int(np.argmax(over))
         last_zero = zero_pos[a] if sp[a] >= sn[a] else zero_neg[a]
@@ -197,18 +213,34 @@ def detect_changes(
                 "before": before,
                 "old_baseline": current,
                 "span_mean": np.mean(values[span], axis=0),
-                "span_sigma": np.sqrt(np.mean(np.asarray(sigmas[span], float) ** 2, axis=0)),
+                "span_sigma": np.sqrt(np.median(sig[span] ** 2, axis=0)),
                 "new_baseline": None,
             }
         )
         # a new baseline from the windows wholly after this one (the camera stays where it went)
-        fixed, pool, suspect, after = None, [], [], float(times_s[i])
+        fixed, pool, after = None, [], float(times_s[i])
         sp, sn = np.zeros(6), np.zeros(6)
-    changes = [_change(f, times_s, floor) for f in found]
+    changes = [_change(f, times_s, starts, floor) for f in found]
     return Detection(base, z, s_pos, s_neg, changes)
 
 
-def _change(f: dict[str, object], times_s: FloatArray, floor: FloatArray) -> Change:
+SETTLE_POOLS = 3
+"""A change's size is the new baseline minus the old, the new one taken over up to this many
+times ``baseline_windows`` windows after the change."""
+
+
+def _baseline(
+    values: FloatArray, sig: FloatArray, pool: list[int], floor: FloatArray, share: float
+) -> tuple[FloatArray, FloatArray]:
+    """The pool's median and that median's variance (1.57 sigma^2 / n, sigma^2 the median of
+    the pool's variances, n the pool's independent windows)."""
+    pool_sd2 = np.median(sig[pool] ** 2, axis=0) + floor**2
+    return np.median(values[pool], axis=0), 1.57 * pool_sd2 / max(len(pool) * share, 1.0)
+
+
+def _change(
+    f: dict[str, object], times_s: FloatArray, starts: FloatArray, floor: FloatArray
+) -> Change:
     """A found change: its size is the new baseline minus the old when the new one was taken,
     else the mean departure from the onset to the alarm."""
     a = int(f["axis"])  # type: ignore[call-overload]
@@ -224,7 +256,7 @@ def _change(f: dict[str, object], times_s: FloatArray, floor: FloatArray) -> Cha
         alarm_window=alarm,
         alarm_time_s=float(times_s[alarm]),
         onset_window=onset,
-        onset_after_s=float(times_s[before]) if before >= 0 else float("nan"),
+        onset_after_s=float(starts[before]) if before >= 0 else float("nan"),
         onset_time_s=float(times_s[onset]),
         size=float(sizes[a]),
         size_sigma=float(sizes[a] / sd),

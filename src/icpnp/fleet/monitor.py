@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,8 +38,8 @@ from icpnp.calibrate import (
 from icpnp.camera import Camera
 from icpnp.config import CalibrationConfig
 from icpnp.dataset.readers.stream import stream_frames
-from icpnp.dataset.types import Dataset, ReadOptions
-from icpnp.errors import CalibrationError, ConfigError
+from icpnp.dataset.types import Dataset, Frame, ReadOptions
+from icpnp.errors import CalibrationError, ConfigError, DatasetError
 from icpnp.fleet.change import Detection, detect_changes
 from icpnp.observations import Observation
 from icpnp.quality.covariance import error_lidar_axes
@@ -57,20 +58,24 @@ class WindowResult:
     """One window's calibration.
 
     Attributes:
-        index: the window's number; ``stems``: its frames.
+        index: the window's number; ``first_stem`` .. ``last_stem``: its frames, ``n_frames``
+            of them.
         time_s: its last frame's time from the recording's first frame, seconds;
             ``first_time_s``: its first frame's.
         n_observations: the observations it was solved with.
         verdict: PASS / WARN / FAIL, or :data:`SKIPPED`; ``reasons``: why (FAIL, WARN, SKIPPED).
         T_cam_lidar: (4, 4) its estimate (None when skipped).
         sigmas: (6,) sigmas on the covariance's axes (roll, pitch, yaw deg; x, y, z m).
-        full: calibrated from the start (the first window, or one after a failure) rather than
-            warm from the previous window.
+        full: calibrated from the start (the first window, or one after
+            ``monitor.reacquire_after_windows`` failed windows) rather than warm from the
+            previous window.
         timings_s: finding the objects of its new frames and solving it.
     """
 
     index: int
-    stems: list[str]
+    first_stem: str
+    last_stem: str
+    n_frames: int
     time_s: float
     first_time_s: float
     n_observations: int
@@ -96,7 +101,10 @@ class MonitorResult:
         frames_read: frames decoded; ``duration_s``: the recording's time span read;
             ``wall_s``: the monitor's wall time.
         camera: the camera; ``source``: the recording.
-        reference_given: ``T_reference`` was given (else: the first good window's).
+        reference_given: ``T_reference`` was given (else: the first good window's; the
+            identity when no window was good).
+        skipped: why frames were not used (a chunk that could not be read, a frame without a
+            time), at most :data:`MAX_SKIPPED_KEPT` of them; ``n_skipped``: how many in all.
     """
 
     windows: list[WindowResult]
@@ -111,6 +119,8 @@ class MonitorResult:
     source: str
     reference_given: bool = False
     config: CalibrationConfig = field(default_factory=CalibrationConfig)
+    skipped: list[str] = field(default_factory=list)
+    n_skipped: int = 0
 
     @property
     def realtime_factor(self) -> float:
@@ -127,33 +137,49 @@ class _Held:
     observations: list[Observation]
 
 
+MAX_SKIPPED_KEPT = 100
+"""Reasons for skipped frames a monitor result keeps (their count is kept in full)."""
+
+
 @dataclass
 class _Clock:
-    """Frame times from the recording's first frame: the timestamps, or (with ``period_s``, or
-    for frames without one) the frame's index in the recording times ``period_s``."""
+    """Frame times from the recording's first frame: the timestamps, or (with ``period_s``) the
+    frame's place in the recording times ``period_s``. Whether timestamps are used is decided
+    at the first frame: without ``period_s`` and without a timestamp there, a clear error at
+    once; a later frame without one is skipped (None) rather than ending the run."""
 
     period_s: float | None
-    stride: int
     t0_ns: int | None = None
-    count: int = 0
+    started: bool = False
 
-    def times(self, dataset: Dataset) -> list[float]:
-        out = []
-        for f in dataset.frames:
-            index = self.count * self.stride
-            self.count += 1
-            if f.timestamp_ns is not None and self.period_s is None:
-                if self.t0_ns is None:
-                    self.t0_ns = f.timestamp_ns
-                out.append((f.timestamp_ns - self.t0_ns) * 1e-9)
-            elif self.period_s is not None:
-                out.append(index * self.period_s)
-            else:
+    def time_of(self, frame: Frame, position: int, where: object) -> float | None:
+        if self.period_s is not None:
+            return position * self.period_s
+        if frame.timestamp_ns is None:
+            if not self.started:
                 raise ConfigError(
-                    f"{dataset.root}: frame '{f.stem}' has no timestamp; give the frame period "
+                    f"{where}: frame '{frame.stem}' has no timestamp; give the frame period "
                     "(--frame-period-s)"
                 )
-        return out
+            return None
+        if self.t0_ns is None:
+            self.t0_ns = frame.timestamp_ns
+        self.started = True
+        return (frame.timestamp_ns - self.t0_ns) * 1e-9
+
+
+@dataclass
+class _Skips:
+    """Why frames were not used, the first :data:`MAX_SKIPPED_KEPT` reasons and the count."""
+
+    reasons: list[str] = field(default_factory=list)
+    count: int = 0
+
+    def add(self, reason: str) -> None:
+        log.warning("%s", reason)
+        self.count += 1
+        if len(self.reasons) < MAX_SKIPPED_KEPT:
+            self.reasons.append(reason)
 
 
 def choose_frame_objects(dataset: Dataset, n_max: int) -> Dataset:
@@ -209,17 +235,20 @@ def _window_row(
     timings: dict[str, float],
 ) -> WindowResult:
     n_obs = sum(len(h.observations) for h in held)
-    stems = [h.stem for h in held]
+    first, last, n = held[0].stem, held[-1].stem, len(held)
     t_first, t_last = held[0].time_s, held[-1].time_s
     if result is None:
         return WindowResult(
-            index, stems, t_last, t_first, n_obs, SKIPPED, [why or ""], None, None, full, timings
-        )
+            index, first, last, n, t_last, t_first, n_obs, SKIPPED, [why or ""], None, None,
+            full, timings,
+        )  # fmt: skip
     u = result.uncertainty
     sig = np.r_[u.sigma_rpy_deg, u.sigma_xyz_m] if u is not None else np.full(6, np.nan)
     return WindowResult(
         index,
-        stems,
+        first,
+        last,
+        n,
         t_last,
         t_first,
         n_obs,
@@ -277,67 +306,56 @@ def monitor(
     held: deque[_Held] = deque()
     windows: list[WindowResult] = []
     T_cur = None if T_init is None else np.asarray(T_init, float)
-    full_pending: list[tuple[Dataset, list[float]]] = []
-    need_full = True
-    clock = _Clock(frame_period_s, mcfg.stride)
+    full_pending: list[tuple[Frame, float]] = []  # frames (with scans) for a whole calibration
+    need_full, failed_in_row = True, 0
+    clock = _Clock(frame_period_s)
+    skips = _Skips()
     camera: Camera | None = None
     frames_read, t_last = 0, 0.0
-    for chunk in stream.chunks(mcfg.every_frames):
-        times = clock.times(chunk)
-        chunk = choose_frame_objects(chunk, mcfg.frame_observations)
-        frames_read += len(chunk.frames)
+    place = dict(zip(stream.stems, stream.positions, strict=True))
+    for part in stream.parts(mcfg.every_frames):
+        t0 = time.perf_counter()
+        try:
+            chunk = stream.read(part)
+        except DatasetError as err:  # one bad file does not end hours of monitoring
+            skips.add(f"{err}; frames {part[0]}..{part[-1]} skipped")
+            continue
         camera = camera or chunk.camera
+        chunk, times = _timed(chunk, clock, place, skips, mcfg.frame_observations)
+        frames_read += len(chunk.frames)
         if times:
             t_last = times[-1]
-        t0 = time.perf_counter()
         if need_full:
             # the first window (or one after failures): a whole calibration of its frames
-            full_pending.append((chunk, times))
-            n = sum(len(c.frames) for c, _ in full_pending)
-            if n < mcfg.window_frames:
+            full_pending = (full_pending + list(zip(chunk.frames, times, strict=True)))[
+                -mcfg.window_frames :
+            ]
+            del chunk
+            if len(full_pending) < mcfg.window_frames:
                 continue
-            frames = [f for c, _ in full_pending for f in c.frames]
-            ftimes = [t for _, ts in full_pending for t in ts]
-            dataset = dataclasses.replace(
-                full_pending[-1][0], frames=[f for f in frames if f.masks]
+            row, result, held = _full_window(
+                len(windows), full_pending, T_cur, mounting, cfg, camera, stream.path, say
             )
-            say(f"window {len(windows)}: calibrating {len(frames)} frames from the start")
-            try:
-                result, obs = calibrate_observed(
-                    dataset,
-                    T_cur,
-                    start=None,
-                    mounting=mounting if T_cur is None else None,
-                    config=replace(cfg, quality=replace(cfg.quality, bootstrap_samples=0)),
-                )
-                why = None
-            except CalibrationError as err:
-                result, obs, why = None, [], str(err)
-            by_stem: dict[str, list[Observation]] = {f.stem: [] for f in frames}
-            for o in obs:
-                by_stem.setdefault(o.frame, []).append(o)
-            held = deque(
-                _Held(f.stem, t, by_stem[f.stem]) for f, t in zip(frames, ftimes, strict=True)
-            )
-            while len(held) > mcfg.window_frames:
-                held.popleft()
-            row = _window_row(
-                len(windows), list(held), result, why, True, {"full_s": time.perf_counter() - t0}
-            )
+            row.timings_s["full_s"] = time.perf_counter() - t0
             windows.append(row)
             if result is not None and result.verdict != "FAIL":
-                T_cur, need_full, full_pending = result.T_cam_lidar, False, []
-            else:  # slide on: the oldest chunk leaves, the next one completes the window
-                full_pending = full_pending[1:]
+                T_cur, need_full, full_pending, failed_in_row = result.T_cam_lidar, False, [], 0
+            # else: slide on, the next chunk completes the window with its newest frames
             continue
         assert T_cur is not None
         new = _chunk_observations(chunk, T_cur, close)
         t_extract = time.perf_counter() - t0
-        for f, t in zip(chunk.frames, times, strict=True):
-            held.append(_Held(f.stem, t, new.get(f.stem, [])))
+        held.extend(
+            [
+                _Held(f.stem, t, new.get(f.stem, []))
+                for f, t in zip(chunk.frames, times, strict=True)
+            ]
+        )
         while len(held) > mcfg.window_frames:
             held.popleft()
         del chunk  # the scans go: only the window's observations stay
+        if not held:
+            continue
         obs = [o for h in held for o in h.observations]
         t0 = time.perf_counter()
         result, why = None, None
@@ -353,12 +371,79 @@ def monitor(
         windows.append(row)
         say(f"window {row.index}: t = {row.time_s:.1f} s, {row.n_observations} obs, {row.verdict}")
         if result is not None and result.verdict != "FAIL":
-            T_cur = result.T_cam_lidar
+            T_cur, failed_in_row = result.T_cam_lidar, 0
+        elif why is None or (result is None and len(obs) >= mcfg.min_window_observations):
+            failed_in_row += 1  # a FAIL or a failed solve (not a window short of objects)
+            if failed_in_row >= mcfg.reacquire_after_windows:
+                log.warning(
+                    "%s: %d windows in a row failed by t = %.1f s; calibrating from the start "
+                    "again",
+                    path,
+                    failed_in_row,
+                    row.time_s,
+                )
+                need_full, held = True, deque()
     if camera is None or not windows:
+        reason = f" ({skips.reasons[0]})" if skips.reasons else ""
         raise CalibrationError(
-            f"{path}: fewer frames ({frames_read}) than one window ({mcfg.window_frames})"
+            f"{path}: fewer usable frames ({frames_read}) than one window "
+            f"({mcfg.window_frames}){reason}"
         )
-    return _finish(windows, reference, cfg, frames_read, t_last, t_start, camera, str(path))
+    return _finish(windows, reference, cfg, frames_read, t_last, t_start, camera, str(path), skips)
+
+
+def _timed(
+    chunk: Dataset, clock: _Clock, place: dict[str, int], skips: _Skips, n_objects: int
+) -> tuple[Dataset, list[float]]:
+    """The chunk's frames that have a time, each with at most ``n_objects`` masks, and their
+    times (a function of its own: no frame outlives it in the caller's locals)."""
+    timed = []
+    for f in chunk.frames:
+        t = clock.time_of(f, place[f.stem], chunk.root)
+        if t is None:
+            skips.add(f"{chunk.root}: frame '{f.stem}' has no timestamp; skipped")
+        else:
+            timed.append((f, t))
+    kept = dataclasses.replace(chunk, frames=[f for f, _ in timed])
+    return choose_frame_objects(kept, n_objects), [t for _, t in timed]
+
+
+def _full_window(
+    index: int,
+    frames: list[tuple[Frame, float]],
+    T_cur: FloatArray | None,
+    mounting: str | None,
+    cfg: CalibrationConfig,
+    camera: Camera,
+    root: Path,
+    say: Callable[[str], None],
+) -> tuple[WindowResult, CalibrationResult | None, deque[_Held]]:
+    """A whole calibration of a window's frames (from ``T_cur`` or the mounting, far starts
+    included): its row, its result (None when it failed) and the window's held observations."""
+    say(f"window {index}: calibrating {len(frames)} frames from the start")
+    with_masks = [f for f, _ in frames if f.masks]
+    result, why = None, None
+    obs: list[Observation] = []
+    if not with_masks:
+        why = "no frame of the window has a mask"
+    else:
+        dataset = Dataset(camera, with_masks, root)
+        try:
+            result, obs = calibrate_observed(
+                dataset,
+                T_cur,
+                start=None,
+                mounting=mounting if T_cur is None else None,
+                config=replace(cfg, quality=replace(cfg.quality, bootstrap_samples=0)),
+            )
+        except CalibrationError as err:
+            why = str(err)
+        del dataset
+    by_stem: dict[str, list[Observation]] = {f.stem: [] for f, _ in frames}
+    for o in obs:
+        by_stem.setdefault(o.frame, []).append(o)
+    held = deque(_Held(f.stem, t, by_stem[f.stem]) for f, t in frames)
+    return _window_row(index, list(held), result, why, True, {}), result, held
 
 
 def _finish(
@@ -370,6 +455,7 @@ def _finish(
     t_start: float,
     camera: Camera,
     source: str,
+    skips: _Skips,
 ) -> MonitorResult:
     good = [w for w in windows if w.T_cam_lidar is not None and w.verdict != "FAIL"]
     if reference is not None:
@@ -410,6 +496,8 @@ def _finish(
         source,
         reference is not None,
         cfg,
+        skips.reasons,
+        skips.count,
     )
 
 

@@ -31,11 +31,11 @@ def window_rows(result: MonitorResult) -> list[dict[str, Any]]:
     for i, w in enumerate(result.windows):
         row: dict[str, Any] = {
             "window": w.index,
-            "first_stem": w.stems[0] if w.stems else "",
-            "last_stem": w.stems[-1] if w.stems else "",
+            "first_stem": w.first_stem,
+            "last_stem": w.last_stem,
             "first_time_s": w.first_time_s,
             "time_s": w.time_s,
-            "n_frames": len(w.stems),
+            "n_frames": w.n_frames,
             "n_observations": w.n_observations,
             "verdict": w.verdict,
             "reasons": " | ".join(w.reasons),
@@ -71,6 +71,7 @@ def summary(result: MonitorResult) -> dict[str, Any]:
     verdicts: dict[str, int] = {}
     for w in result.windows:
         verdicts[w.verdict] = verdicts.get(w.verdict, 0) + 1
+    good = verdicts.get("PASS", 0) + verdicts.get("WARN", 0)
     return {
         "icpnp_version": __version__,
         "source": result.source,
@@ -82,9 +83,25 @@ def summary(result: MonitorResult) -> dict[str, Any]:
         "realtime_factor": result.realtime_factor,
         "T_cam_lidar_reference": result.T_reference.tolist(),
         "reference_given": result.reference_given,
+        "reference_from": "given"
+        if result.reference_given
+        else ("first good window" if good else "none (no good window: the identity)"),
         "changes": [c.as_dict() for c in result.detection.changes],
+        "skipped": result.skipped,
+        "n_skipped": result.n_skipped,
         "monitor_config": result.config.monitor.to_dict(),
     }
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every NaN or infinity as None (null: JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
 
 
 def write_monitor(
@@ -102,7 +119,7 @@ def write_monitor(
     rows = window_rows(result)
     parquet, csv_path = write_table(rows, out / "monitor")
     doc = summary(result)
-    atomic_write_text(out / "monitor.json", json.dumps(doc, indent=2))
+    atomic_write_text(out / "monitor.json", json.dumps(_finite(doc), indent=2, allow_nan=False))
     atomic_write_text(out / "monitor.html", render_html(result, doc, truth))
     return {
         "parquet": parquet,
@@ -115,6 +132,7 @@ def write_monitor(
 def _panels(result: MonitorResult, truth: list[tuple[float, np.ndarray]] | None) -> list[Panel]:
     times = [w.time_s for w in result.windows]
     colors = [VERDICT_COLORS.get(w.verdict, "#2563eb") for w in result.windows]
+    trusted = [w.verdict in ("PASS", "WARN") for w in result.windows]
     markers: list[Marker] = []
     for c in result.detection.changes:
         markers.append(Marker(c.onset_time_s, f"onset: {c.describe()}", "#7c3aed", True))
@@ -134,6 +152,7 @@ def _panels(result: MonitorResult, truth: list[tuple[float, np.ndarray]] | None)
                 colors,
                 markers,
                 line,
+                trusted=trusted,
             )
         )
     det = result.detection

@@ -49,7 +49,10 @@ class Panel:
     """One axis of a series: ``y`` over ``x`` with ``band`` (half-width, same units) around it.
 
     ``colors``: one colour per point (by verdict); ``band``: None for no band; ``truth``: an
-    optional reference line (x, y) drawn in grey (a simulation's true value).
+    optional reference line (x, y) drawn in grey (a simulation's true value); ``trusted``: per
+    point, whether it sets the y range (None: all). An untrusted point (a FAIL result, which
+    may be anywhere) is drawn hollow, held at the plot's edge when it lies beyond it, and is
+    not joined by the line.
     """
 
     title: str
@@ -61,6 +64,7 @@ class Panel:
     markers: list[Marker] = field(default_factory=list)
     truth: tuple[Sequence[float], Sequence[float]] | None = None
     x_label: str = "time, s"
+    trusted: Sequence[bool] | None = None
 
 
 def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
@@ -68,10 +72,15 @@ def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
     x = np.asarray(p.x, float)
     y = np.asarray(p.y, float)
     band = np.asarray(p.band, float) if p.band is not None else np.zeros_like(y)
-    ok = np.isfinite(x) & np.isfinite(y)
+    finite = np.isfinite(x) & np.isfinite(y)
+    trusted = np.asarray(p.trusted, bool) if p.trusted is not None else np.ones(len(x), bool)
+    ok = finite & trusted
+    if not ok.any():
+        ok = finite
+    loose = finite & ~ok
     left, right, top, bottom = 62, 12, 22, 34
     pw, ph = width - left - right, height - top - bottom
-    xs = list(x[ok]) + [m.x for m in p.markers]
+    xs = list(x[finite]) + [m.x for m in p.markers]
     if p.truth is not None:
         xs += list(p.truth[0])
     lo_y = y[ok] - np.where(np.isfinite(band[ok]), band[ok], 0.0)
@@ -134,6 +143,13 @@ def panel_svg(p: Panel, width: int = 460, height: int = 200) -> str:
     for i in idx:
         c = p.colors[int(i)] if p.colors is not None else "#2563eb"
         out.append(f'<circle cx="{sx(x[i]):.1f}" cy="{sy(y[i]):.1f}" r="2.6" fill="{c}"/>')
+    for i in np.nonzero(loose)[0]:
+        c = p.colors[int(i)] if p.colors is not None else "#2563eb"
+        yy = sy(float(np.clip(y[i], y0, y1)))
+        out.append(
+            f'<circle cx="{sx(x[i]):.1f}" cy="{yy:.1f}" r="2.8" fill="none" stroke="{c}">'
+            f"<title>{y[i]:.4g}</title></circle>"
+        )
     for m in p.markers:
         xx = sx(m.x)
         dash = ' stroke-dasharray="5 3"' if m.dashed else ""

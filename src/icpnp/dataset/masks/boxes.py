@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from icpnp.dataset.files import read_json
 from icpnp.dataset.limits import read_text
+from icpnp.dataset.listing import cached_listing
 from icpnp.errors import DatasetError
 
 BOX_TOLERANCE_PX = 2.0
@@ -362,6 +363,7 @@ def read_label_2_folder(folder: Path) -> dict[str, list[Box]]:
     return {p.stem: read_label_2_file(p) for p in files}
 
 
+@cached_listing
 def read_boxes(
     path: str | os.PathLike[str], stems: list[str] | None = None
 ) -> dict[str, list[Box]]:

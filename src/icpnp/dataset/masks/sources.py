@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.dataset.images import IMAGE_SUFFIXES, read_instance_ids, read_mask
+from icpnp.dataset.listing import cached_listing
 from icpnp.dataset.masks.boxes import Box, box_mask, read_boxes
 from icpnp.dataset.types import SINGLE_OBJECT, Dataset, Frame, ReadOptions
 from icpnp.errors import ConfigError, DatasetError
@@ -96,6 +97,7 @@ def check_ids_seen(where: Path, mask_id: tuple[int, ...], names: set[str]) -> No
         )
 
 
+@cached_listing
 def mask_entries(folder: Path, required: bool = True) -> dict[str, list[tuple[str, Path]]]:
     """stem -> [(object name, file)] of a mask folder: ``<stem>.png`` is one object
     (:data:`SINGLE_OBJECT`), ``<stem>/<name>.png`` several. ``required``: a missing folder or one
@@ -168,7 +170,7 @@ def read_mask_folder(
     for stem, entries in mask_entries(folder).items():
         if only is None or stem in only:
             out[stem] = read_entry_masks(entries, width, height, mask_id)
-    if mask_id is not None:
+    if mask_id is not None and only is None:  # (a window of frames may lack an id)
         check_ids_seen(folder, mask_id, {n for masks, _ in out.values() for n in masks})
     return out
 
@@ -402,6 +404,9 @@ def _with_masks(
         )
     given = " and ".join(str(p) for p in (options.masks, options.boxes) if p is not None)
     given = given or f"{dataset.root}'s label boxes"
+    if options.stems is not None:  # a window of a long recording: it may have no usable frame
+        log.debug("%s: %d of %d frames without a mask", given, len(dropped), len(dataset.frames))
+        return dataclasses.replace(dataset, frames=frames)
     if not frames:
         raise DatasetError(f"{given}: no frame of the dataset gets a mask")
     if dropped:

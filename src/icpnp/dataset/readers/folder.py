@@ -31,6 +31,7 @@ from icpnp.dataset.camera_info import read_camera_info, write_camera_info
 from icpnp.dataset.clouds.pointcloud import PointCloud, read_point_cloud, write_point_cloud
 from icpnp.dataset.files import atomic_write_bytes
 from icpnp.dataset.images import IMAGE_SUFFIXES, by_stem, read_image
+from icpnp.dataset.listing import cached_listing
 from icpnp.dataset.masks.sources import (
     check_ids_seen,
     check_mask_ids,
@@ -75,13 +76,18 @@ def _object_clouds_of(root: Path, stem: str, names: list[str] | None) -> dict[st
     return out
 
 
-def _own_mask_stems(root: Path, scans: dict[str, Path], mask_stems: set[str]) -> list[str]:
-    """Stems with both a scan and masks/ entries (the others are logged and skipped)."""
-    for stem in sorted(set(scans) - mask_stems):
+def _own_mask_stems(
+    root: Path, scans: dict[str, Path], mask_stems: set[str], only: tuple[str, ...] | None
+) -> list[str]:
+    """Stems with both a scan and masks/ entries (the others are logged and skipped), of
+    ``only`` when given (a window of a long recording: only its frames are logged)."""
+    scan_stems = set(scans) if only is None else set(scans) & set(only)
+    masked = mask_stems if only is None else mask_stems & set(only)
+    for stem in sorted(scan_stems - masked):
         log.warning("%s: no mask for this scan; frame '%s' skipped", scans[stem], stem)
-    for stem in sorted(mask_stems - set(scans)):
+    for stem in sorted(masked - set(scans)):
         log.warning("%s: masks without a lidar scan; frame '%s' skipped", root / "masks", stem)
-    return sorted(set(scans) & mask_stems)
+    return sorted(scan_stems & masked)
 
 
 def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None) -> Dataset:
@@ -106,11 +112,10 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
         check_mask_ids(opts.mask_id)
     entries = mask_entries(root / "masks", required=False) if own else {}
     stems = (
-        _own_mask_stems(root, scans, set(entries)) if own else select_frames(sorted(scans), opts)
+        _own_mask_stems(root, scans, set(entries), opts.stems)
+        if own
+        else select_frames(sorted(scans), opts)
     )
-    if own and opts.stems is not None:  # a window of a long recording
-        only = set(opts.stems)
-        stems = [s for s in stems if s in only]
     if own:  # the frames max_frames keeps are known: read only those (applying it again keeps all)
         stems = [stems[i] for i in opts.keep(len(stems))]
     times = read_times(root / TIMES_FILE)
@@ -134,6 +139,8 @@ def read_folder(path: str | os.PathLike[str], options: ReadOptions | None = None
             sources["image"] = images[stem]
         objects = _object_clouds_of(root, stem, list(masks) if own else None)
         frames.append(Frame(stem, cloud, masks, image, objects, times.get(stem), sources))
+    if opts.stems is not None:  # a window of a long recording: it may have no usable frame
+        return Dataset(camera, frames, root)
     if own and opts.mask_id is not None:
         check_ids_seen(root / "masks", opts.mask_id, seen)
     if not frames and not own:
@@ -151,6 +158,7 @@ TIMES_FILE = "times.txt"
 """Optional file of the folder layout: each frame's time, ``<stem> <time_ns>`` per line."""
 
 
+@cached_listing
 def read_times(path: Path) -> dict[str, int]:
     """The frame times of a ``times.txt`` (stem -> nanoseconds); empty when there is none.
 

@@ -55,6 +55,7 @@ from icpnp.dataset.camera_info import read_camera_info
 from icpnp.dataset.clouds.pointcloud import read_point_cloud
 from icpnp.dataset.images import image_size_of, read_image
 from icpnp.dataset.limits import read_text
+from icpnp.dataset.listing import cached_listing
 from icpnp.dataset.masks.boxes import read_label_2_file
 from icpnp.dataset.masks.sources import select_frames
 from icpnp.dataset.readers.kitti_calib import object_calibration, raw_calibration, split_projection
@@ -82,6 +83,7 @@ def camera_index(options: ReadOptions) -> int:
     return KITTI_CAMERAS.index(options.kitti_camera)
 
 
+@cached_listing
 def _files(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     if not folder.is_dir():
         return {}
@@ -144,6 +146,7 @@ def parse_timestamp_ns(text: str) -> int | None:
     return seconds * 1_000_000_000 + int((m.group(5) or "0").ljust(9, "0"))
 
 
+@cached_listing
 def read_timestamps(path: Path) -> list[int | None]:
     """The timestamps of a KITTI ``timestamps.txt``, nanoseconds; line N is frame N (0-based).
 

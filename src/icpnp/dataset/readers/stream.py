@@ -17,9 +17,10 @@ import json
 import os
 import tempfile
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+from icpnp.dataset.listing import listing_cache
 from icpnp.dataset.masks.boxes import Box, read_boxes
 from icpnp.dataset.types import Dataset, ReadOptions
 from icpnp.errors import ConfigError, DatasetError
@@ -113,9 +114,14 @@ class FrameStream:
     Attributes:
         path, format, options: what is read (``options.stems`` is set per chunk).
         stems: every frame the reader would read, in order (none decoded yet); with ``stride``,
-            every stride-th of them.
+            every stride-th of them. ``positions``: each one's index among all the frames the
+            reader lists (its place in the recording, for a frame period).
         streamed: False when the reader cannot list its frames: the recording is read whole,
             once (``max_frames`` bounds it).
+
+    The folders' listings, the box file and the time stamps are read once for the whole stream
+    (:mod:`icpnp.dataset.listing`), not once per chunk. A chunk none of whose frames can be
+    used (no mask, GrabCut refusing every box) is a dataset without frames.
     """
 
     path: Path
@@ -124,24 +130,34 @@ class FrameStream:
     stems: list[str]
     streamed: bool
     _whole: Dataset | None = None
+    positions: list[int] = field(default_factory=list)
+    _listings: dict[tuple[object, ...], object] = field(default_factory=dict, repr=False)
+
+    def parts(self, size: int) -> list[list[str]]:
+        """The stems in chunks of ``size`` consecutive frames (the last may be shorter)."""
+        if size < 1:
+            raise ConfigError(f"chunk size must be at least 1, got {size}")
+        return [self.stems[i : i + size] for i in range(0, len(self.stems), size)]
+
+    def read(self, part: list[str]) -> Dataset:
+        """The frames ``part`` decoded (those the reader can use; maybe none)."""
+        if self._whole is not None:
+            keep = set(part)
+            return dataclasses.replace(
+                self._whole, frames=[f for f in self._whole.frames if f.stem in keep]
+            )
+        from icpnp.dataset import load_dataset
+
+        with listing_cache(self._listings):
+            return load_dataset(
+                self.path, self.format, dataclasses.replace(self.options, stems=tuple(part))
+            )
 
     def chunks(self, size: int) -> Iterator[Dataset]:
         """Datasets of ``size`` consecutive frames (the last may be shorter), read one at a
         time: only one chunk's frames are decoded at once."""
-        if size < 1:
-            raise ConfigError(f"chunk size must be at least 1, got {size}")
-        from icpnp.dataset import load_dataset
-
-        for i in range(0, len(self.stems), size):
-            part = self.stems[i : i + size]
-            if self._whole is not None:
-                keep = set(part)
-                frames = [f for f in self._whole.frames if f.stem in keep]
-                yield dataclasses.replace(self._whole, frames=frames)
-                continue
-            yield load_dataset(
-                self.path, self.format, dataclasses.replace(self.options, stems=tuple(part))
-            )
+        for part in self.parts(size):
+            yield self.read(part)
 
 
 def stream_frames(
@@ -154,7 +170,8 @@ def stream_frames(
 
     Readers that list their frames (:attr:`icpnp.dataset.Reader.stems`: the icpnp folder
     layout, KITTI raw, odometry and KITTI-360) are read a chunk at a time, so memory does not
-    grow with the recording's length; the others are read whole once.
+    grow with the recording's length (but for the list of frame names); the others are read
+    whole once.
 
     Raises:
         DatasetError: the path cannot be read, or no frame is found.
@@ -169,13 +186,25 @@ def stream_frames(
     reader = reader_of(p, format)
     if reader.stems is None:
         whole = load_dataset(p, format, opts)
-        stems = [f.stem for f in whole.frames][::stride]
-        return FrameStream(p, format, opts, stems, False, whole)
-    stems = reader.stems(p, opts)
-    stems = [stems[i] for i in opts.keep(len(stems))][::stride]
-    if not stems:
+        stems = [f.stem for f in whole.frames]
+        kept = list(range(0, len(stems), stride))
+        return FrameStream(p, format, opts, [stems[i] for i in kept], False, whole, kept)
+    listings: dict[tuple[object, ...], object] = {}
+    with listing_cache(listings):
+        stems = reader.stems(p, opts)
+    kept = list(opts.keep(len(stems)))[::stride]
+    if not kept:
         raise DatasetError(f"{p}: no frame to read (a scan with its image or masks)")
-    return FrameStream(p, reader.name, dataclasses.replace(opts, max_frames=None), stems, True)
+    return FrameStream(
+        p,
+        reader.name,
+        dataclasses.replace(opts, max_frames=None),
+        [stems[i] for i in kept],
+        True,
+        None,
+        kept,
+        listings,
+    )
 
 
 __all__ = ["FrameStream", "choose_and_read", "stream_frames"]

@@ -429,6 +429,20 @@ def test_manifest_rows_resolve_against_the_manifest_folder(tmp_path):
     assert b.time == "2024-05-01T00:00:00+00:00"  # a date without a zone: midnight UTC
 
 
+def test_an_input_file_edited_in_place_makes_a_result_out_of_date(tmp_path):
+    """Resume compares the inputs' contents too: the same init path with another extrinsic
+    in it is another calibration."""
+    from icpnp.dataset.extrinsic import write_extrinsic
+
+    init = tmp_path / "init.yaml"
+    write_extrinsic(init, make_T(np.eye(3), [0.1, 0.0, 0.0]))
+    m = _write(tmp_path / "m.yaml", "- {path: drive, init: init.yaml}\n")
+    before = read_manifest(m).recordings[0].calibration_inputs()
+    assert read_manifest(m).recordings[0].calibration_inputs() == before
+    write_extrinsic(init, make_T(np.eye(3), [0.2, 0.0, 0.0]))
+    assert read_manifest(m).recordings[0].calibration_inputs() != before
+
+
 # -- the columns and the page's axes --------------------------------------------------------
 
 

@@ -16,7 +16,10 @@ from icpnp.errors import IcpnpError
 def monitor(
     data: Annotated[
         Path,
-        typer.Argument(help="A long recording: icpnp folder, KITTI raw/odometry/360 drive, bag."),
+        typer.Argument(
+            help="A long recording: icpnp folder, KITTI raw/odometry/360 drive (read a chunk "
+            "at a time); a bag or another layout is read whole."
+        ),
     ],
     out: Annotated[
         Path,

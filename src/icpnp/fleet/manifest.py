@@ -35,6 +35,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime as dt
+import hashlib
 import io
 import json
 import math
@@ -109,8 +110,22 @@ class Recording:
             "method": self.method,
             "config": str(self.config) if self.config else None,
             "set": dict(self.config_changes),
+            # an init, config, camera or box file edited in place makes the result out of date
+            "file_sha256": {
+                str(p): _sha256(p)
+                for p in (self.init, self.config, self.read_options.camera, self.read_options.boxes)
+                if p is not None
+            },
         }
         return dict(json.loads(json.dumps(doc, sort_keys=True)))
+
+
+def _sha256(path: str | os.PathLike[str]) -> str | None:
+    """The file's SHA-256 (None: not a readable file, e.g. a label_2 folder)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 @dataclass(frozen=True)

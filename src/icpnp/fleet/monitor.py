@@ -299,8 +299,8 @@ def monitor(
     stream = stream_frames(path, format, options, mcfg.stride)
     if not stream.streamed:
         log.warning(
-            "%s: this reader cannot list its frames; the recording is read whole (bound it with "
-            "--max-frames)",
+            "%s: this reader cannot list its frames, so the recording is read whole (memory "
+            "grows with it: split a long bag, or write its frames in the icpnp folder layout)",
             path,
         )
     held: deque[_Held] = deque()

@@ -424,13 +424,14 @@ class MonitorConfig(Section):
     cusum_drift_sigma: PosFloat = 1.0
     """CUSUM allowance k: standardised departures below this do not accumulate (sigmas); the
     detector is tuned to changes of 2k sigmas and more."""
-    cusum_threshold_sigma: PosFloat = 8.0
+    cusum_threshold_sigma: PosFloat = 7.0
     """CUSUM decision threshold h: a change is flagged when a departure's sum exceeds it. The
     departures are counted at the weight of independent windows (overlapping windows share
     frames: ``z * sqrt(every_frames / window_frames)``), so the false alarm rate does not depend
-    on the overlap. With k = 1 and h = 8, a sum of independent standard normal departures runs
-    about 4e7 windows between false alarms (Siegmund's approximation), so six axes and two
-    sides about 4e6; h = 6 would give ~7e4 (100 hours of windows every 5 s)."""
+    on the overlap. With k = 1 and h = 7, a sum of independent standard normal departures runs
+    about 6e6 windows between false alarms (Siegmund's approximation), six axes and two sides
+    about 5e5 (700 hours of windows every 5 s); h = 6 would give ~7e4, h = 8 ~4e6 (each step of
+    h costs a 0.3 degree knock about one window of delay)."""
     cusum_clip_sigma: PosFloat = 6.0
     """A window's standardised departure counts at most this much: one wild window, or the
     two that share a stretch of bad frames, never raise a change alone (with the defaults,

@@ -4,7 +4,7 @@ does a steady drive stay quiet?
 For every seed, three drives of the same street (KITTI-like HDL-64 and camera, a frame every
 ``--period`` s (1 s: what the monitor reads of a 10 Hz drive with ``--stride 10``),
 the ego vehicle at 8 m/s among parked and moving cars) differ only by the camera's knock at
-``--knock-time`` s: none (steady), ``--big`` degrees and ``--small`` degrees, each about a
+``--knock-time`` s: none (steady), or each of ``--knocks`` degrees (1, 0.5, 0.3), about a
 random axis of the seed. ``icpnp monitor``'s pipeline runs on each, started from the truth
 perturbed by 2 deg / 5 cm (a previous calibration), and we count:
 
@@ -69,7 +69,7 @@ def _prepare(seed: int, args: argparse.Namespace) -> None:
     if not (steady / "times.txt").exists():
         write_drive(drive_config(_drive(seed, 0.0, args)), seed, steady)
     k_knock = round(args.knock_time / args.period)
-    for knock in (args.big, args.small):
+    for knock in args.knocks:
         out = _folder(work, seed, knock)
         if not (out / "times.txt").exists():
             write_drive(drive_config(_drive(seed, knock, args)), seed, out, None, (steady, k_knock))
@@ -150,8 +150,7 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--duration", type=float, default=50.0)
     ap.add_argument("--knock-time", type=float, default=30.0)
-    ap.add_argument("--big", type=float, default=1.0)
-    ap.add_argument("--small", type=float, default=0.3)
+    ap.add_argument("--knocks", type=float, nargs="+", default=[1.0, 0.5, 0.3])
     ap.add_argument(
         "--period",
         type=float,
@@ -171,7 +170,7 @@ def main() -> None:
             r = json.loads(line)
             done.add((r["seed"], r["knock_deg"]))
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    cases = (0.0, args.big, args.small)
+    cases = (0.0, *args.knocks)
     if args.prepare_only:
         with mp.get_context("spawn").Pool(args.jobs) as pool:
             for seed in pool.imap_unordered(_prepare_seed, [(s, args) for s in seeds]):
@@ -201,7 +200,7 @@ def main() -> None:
         "| axis right | real-time factor median (min) |"
     )
     print("|---|---|---|---|---|---|---|")
-    for knock in (0.0, args.big, args.small):
+    for knock in (0.0, *args.knocks):
         rs = [r for r in rows if r["knock_deg"] == knock]
         if not rs:
             continue

@@ -191,12 +191,18 @@ def detect_changes(
         over = np.maximum(sp, sn)
         if over.max() <= h:
             # the baseline grows with the windows compared with it, each once it is
-            # baseline_windows windows old: a change has that long to build up before its
-            # windows join, and then they are a minority of the median's for as long again
-            if fixed is None and len(pool) < cfg.baseline_pool_windows:
-                lag = len(since) - 1 - cfg.baseline_windows
-                if lag >= 0:
-                    pool.append(since[lag])
+            # 2 * baseline_windows windows old, and not while a sum stands above h / 2: a
+            # change has that long to build up before its windows join, and then they are a
+            # minority of the median's for as long again
+            if fixed is None and over.max() < h / 2:
+                grown = len(pool)
+                old_enough = len(since) - 2 * cfg.baseline_windows  # since[:old_enough] may join
+                while len(pool) < cfg.baseline_pool_windows:
+                    nxt = len(pool) - cfg.baseline_windows  # the windows join in their order
+                    if nxt >= old_enough:
+                        break
+                    pool.append(since[nxt])
+                if len(pool) > grown:
                     current, var_base = _baseline(values, sig, pool, floor, share)
                     if found and len(pool) <= SETTLE_POOLS * cfg.baseline_windows:
                         found[-1]["new_baseline"] = current  # the change's size, settling

@@ -137,6 +137,10 @@ def _run(seed: int, knock: float, args: argparse.Namespace) -> dict[str, object]
         "size_error_deg": float(np.linalg.norm(np.asarray(first.sizes[:3]) - true_change[:3]))
         if first
         else None,
+        "sigma_rot_deg_median": float(np.nanmedian(res.sigmas[:, :3])),
+        "sigma_rot_deg_floored": float(
+            np.nanmedian(np.hypot(res.sigmas[:, :3], CalibrationConfig().monitor.sigma_floor_deg))
+        ),
         "realtime_factor": res.duration_s / wall,
         "steady_realtime_factor": _steady_rate(res, stamps),
         "wall_s": wall,

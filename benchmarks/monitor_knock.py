@@ -152,7 +152,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=1)
-    ap.add_argument("--duration", type=float, default=50.0)
+    ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--knock-time", type=float, default=30.0)
     ap.add_argument("--knocks", type=float, nargs="+", default=[1.0, 0.5, 0.3])
     ap.add_argument(
@@ -163,6 +163,7 @@ def main() -> None:
     )
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--prepare-only", action="store_true", help="write the drives, run no monitor")
+    ap.add_argument("--summary-only", action="store_true", help="the table of the runs made")
     ap.add_argument("--work", default="/tmp/icpnp-monitor-bench")
     args = ap.parse_args()
     work = Path(args.work)
@@ -181,18 +182,19 @@ def main() -> None:
                 print(f"seed {seed}: drives written", flush=True)
         return
     jobs = [(s, [k for k in cases if (s, k) not in done], args) for s in seeds]
-    jobs = [j for j in jobs if j[1]]
-    with mp.get_context("spawn").Pool(args.jobs) as pool:
-        for rows in pool.imap_unordered(_run_seed, jobs):
-            for row in rows:
-                with results.open("a") as f:
-                    f.write(json.dumps(row) + "\n")
-                print(
-                    f"seed {row['seed']} knock {row['knock_deg']}: detected {row['detected']} "
-                    f"delay {row['delay_s']} false {row['false_alarms']} "
-                    f"rt {row['realtime_factor']:.2f} {row['changes']}",
-                    flush=True,
-                )
+    jobs = [j for j in jobs if j[1] and not args.summary_only]
+    if jobs:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            for rows in pool.imap_unordered(_run_seed, jobs):
+                for row in rows:
+                    with results.open("a") as f:
+                        f.write(json.dumps(row) + "\n")
+                    print(
+                        f"seed {row['seed']} knock {row['knock_deg']}: detected "
+                        f"{row['detected']} delay {row['delay_s']} false {row['false_alarms']} "
+                        f"rt {row['realtime_factor']:.2f} {row['changes']}",
+                        flush=True,
+                    )
     rows = [json.loads(line) for line in results.read_text().splitlines()]
     rows = [r for r in rows if r["seed"] in seeds]
     print(

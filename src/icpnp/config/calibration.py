@@ -448,8 +448,9 @@ class MonitorConfig(Section):
     too big for the warm solve to follow is found, not lost."""
     baseline_pool_windows: Annotated[int, Range(ge=1)] = 200
     """The baseline (without ``--reference``) is the median of at most this many windows: each
-    window joins it ``baseline_windows`` windows after it was compared with it, until the pool
-    is full; then it stays (a slow creep is then found too)."""
+    window joins it ``2 * baseline_windows`` windows after it was compared with it (not while a
+    sum stands above h / 2), until the pool is full; then it stays (a slow creep is then found
+    too)."""
 
     def problems(self) -> list[str]:
         if self.every_frames > self.window_frames:

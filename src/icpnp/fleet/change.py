@@ -15,7 +15,8 @@ is flagged when a sum exceeds ``h``: a departure of a few sigmas that persists o
 never one wild window.
 
 The baseline is the median of the first ``baseline_windows`` windows, growing with later ones
-while nothing builds up (up to ``baseline_pool_windows``), and its own error counts in ``z``
+once they are ``2 * baseline_windows`` windows old and while no sum is above ``h / 2`` (up to
+``baseline_pool_windows``), and its own error counts in ``z``
 (with the median of its windows' variances: one weak window does not blind the detector).
 A change's onset is the window after the sum last stood at zero, and its size the new baseline
 minus the old (or the mean departure from the onset to the alarm when the recording ends
@@ -127,8 +128,8 @@ def detect_changes(
         cfg: allowance, threshold, floors and the number of baseline windows.
         reference: (6,) a known baseline on the same axes (the fleet's last good calibration),
             used until the first change; None: the median of the first
-            ``cfg.baseline_windows`` valid windows, growing with every later window while
-            nothing builds up (the sums back at zero), its own error counted in ``z``.
+            ``cfg.baseline_windows`` valid windows, grown with the later ones as the module
+            docstring says, its own error counted in ``z``.
         first_times_s: (n,) each window's first frame's time: after a change, the new baseline
             is taken only from windows that start after the window that flagged it (a window
             that straddles the change mixes both extrinsics). None: ``times_s``.

@@ -138,6 +138,19 @@ class ScenarioConfig(Section):
     """Initial-guess error per Euler axis (random signs), degrees (the paper: 45)."""
     init_trans_m: Annotated[float, NON_NEGATIVE] = 0.5
     """Initial-guess error per axis (random signs), metres (the paper: 0.5)."""
+    n_poles: Annotated[int, NON_NEGATIVE] = 0
+    """Street poles (0.06-0.12 m thick, 4-8 m tall) 4-30 m around (scene structure: thin,
+    tall depth edges against the sky and the far scene)."""
+    n_buildings: Annotated[int, NON_NEGATIVE] = 0
+    """Buildings (boxes 5-14 m wide, 4-10 m tall) 14-40 m ahead at both sides of the view:
+    their corners and roof lines are depth edges at 15-40 m."""
+    lane_markings: bool = False
+    """Paint dashed lane lines and solid edge lines on the ground (image edges that are no depth
+    edge: the scene stage must not follow them)."""
+    shadows: bool = False
+    """Render the sun's shadows (image edges that are no depth edge)."""
+    texture: Annotated[str, OneOf(sensors.TEXTURES)] = "sines"
+    """Surface texture model of the images: sines, noise or flat (:data:`sensors.TEXTURES`)."""
     images: bool = True
     """Render and write camera images (masks are always written)."""
     object_clouds: bool = False
@@ -198,6 +211,14 @@ SCENARIOS: dict[str, dict[str, object]] = {
     },
     "person": {"object": "person", "n_frames": 4, "path": "spread", "depth_range_m": (3.0, 7.0)},
     "multi": {"n_objects": 2, "n_frames": 2, "path": "spread", "depth_range_m": (3.0, 5.5)},
+    "street": {
+        "n_trees": 8,
+        "n_poles": 6,
+        "n_buildings": 4,
+        "n_other_cars": 3,
+        "lane_markings": True,
+        "shadows": True,
+    },
 }
 """Named scenarios: overrides of :class:`ScenarioConfig` defaults ('paper' is the paper's setup)."""
 
@@ -257,8 +278,9 @@ class Simulation:
 
 
 # Instance ids: 0 ground, 1.. targets, 100+ trees, 200 person behind, 300+ other cars,
-# 400+ traffic.
+# 400+ traffic, 600+ poles, 700+ buildings.
 GROUND_ID, TREE_ID0, PERSON_ID, CAR_ID0, TRAFFIC_ID0 = 0, 100, 200, 300, 400
+POLE_ID0, BUILDING_ID0 = 600, 700
 FRAME_DT_S = 0.1
 """Time between simulated frames (a 10 Hz lidar), seconds."""
 
@@ -315,7 +337,7 @@ def simulate(
         # the camera sees the targets where they are at its exposure (time_offset_s later)
         moved = config.object_speed_mps * config.time_offset_s
         seen = _scene(config, static, names, object_poses, object_ids, k, moved, traffic)
-        view = sensors.render(seen, camera, T_wl @ T_lidar_cam, rng)
+        view = sensors.render(seen, camera, T_wl @ T_lidar_cam, rng, *_look(config))
         one = k == config.perturbed_frame
         masks = {}
         for name in names:
@@ -345,7 +367,7 @@ def simulate(
             )
         )
         for v, T_v in view_T.items():
-            seen_v = sensors.render(seen, camera, T_wl @ invert_T(T_v), view_rng[v])
+            seen_v = sensors.render(seen, camera, T_wl @ invert_T(T_v), view_rng[v], *_look(config))
             masks_v = {}
             for name in names:
                 clean = seen_v.instance == object_ids[name]
@@ -395,6 +417,11 @@ def simulate(
         T_world_objects,
         views,
     )
+
+
+def _look(config: ScenarioConfig) -> tuple[str, bool, bool]:
+    """The renderer's options of a scenario (texture model, lane markings, shadows)."""
+    return config.texture, config.lane_markings, config.shadows
 
 
 def _scene(
@@ -529,6 +556,9 @@ def _static_scene(
         placed += 1
     if config.person_behind:
         s.extend(shapes.person(make_T(np.eye(3), [-1.6, 0.4, 0.0]), PERSON_ID))
+    if config.n_poles or config.n_buildings:
+        # a separate random stream: scenarios without this structure do not change
+        _structure(config, s, segments, np.random.default_rng([int(rng.integers(2**31)), 17]))
     placed = 0
     cars: list[FloatArray] = []
     for _ in range(400):
@@ -545,6 +575,49 @@ def _static_scene(
         s.extend(shapes.car(T, CAR_ID0 + placed))
         placed += 1
     return s
+
+
+def _structure(
+    config: ScenarioConfig,
+    s: Scene,
+    segments: list[tuple[FloatArray, FloatArray]],
+    rng: np.random.Generator,
+) -> None:
+    """Poles and buildings (:attr:`ScenarioConfig.n_poles`, ``n_buildings``), kept clear of
+    every line from the robot to a target."""
+    placed = 0
+    for _ in range(400):
+        if placed >= config.n_poles:
+            break
+        r, a = rng.uniform(4.0, 30.0), rng.uniform(-1.2, 1.2)
+        xy = np.array([r * np.cos(a), r * np.sin(a)])
+        if min((_dist_to_segment(xy, p, q) for p, q in segments), default=9.0) < 1.5:
+            continue
+        s.extend(
+            shapes.pole(
+                (xy[0], xy[1]), rng.uniform(0.06, 0.12), rng.uniform(4.0, 8.0), POLE_ID0 + placed
+            )
+        )
+        placed += 1
+    placed = 0
+    boxes: list[tuple[float, float, float]] = []
+    for _ in range(400):
+        if placed >= config.n_buildings:
+            break
+        x = rng.uniform(14.0, 40.0)
+        side = 1.0 if placed % 2 == 0 else -1.0
+        y = side * rng.uniform(0.25, 0.9) * x
+        w, d, h = rng.uniform(5.0, 14.0), rng.uniform(4.0, 8.0), rng.uniform(4.0, 10.0)
+        if any(abs(x - x2) < (w + w2) / 2 + 2.0 and abs(y - y2) < 10.0 for x2, y2, w2 in boxes):
+            continue
+        corners = [np.array([x + u, y + v]) for u in (-d / 2, d / 2) for v in (-w / 2, w / 2)]
+        if any(_dist_to_segment(c, p, q) < 2.0 for c in corners for p, q in segments):
+            continue
+        yaw = rng.uniform(-15.0, 15.0)
+        T = make_T(R_from_rpy_deg([0, 0, yaw]), [x, y, 0.0])
+        s.extend(shapes.building(T, (d, w, h), BUILDING_ID0 + placed, rng.uniform(0.3, 0.7)))
+        boxes.append((x, y, w))
+        placed += 1
 
 
 def _traffic(

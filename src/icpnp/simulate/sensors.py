@@ -139,26 +139,121 @@ class CameraView:
     image_bgr: NDArray[np.uint8]
 
 
+TEXTURES = ("sines", "noise", "flat")
+"""Texture models of the rendered surfaces: ``sines`` (two crossed sine patterns in world
+coordinates, the original renderer), ``noise`` (three octaves of value noise: blotchy, like
+asphalt, bark and foliage), ``flat`` (albedo and shading only). The scene stage is tuned on
+none of them alone."""
+
+SUN = np.array([0.4, 0.3, 0.87]) / np.linalg.norm([0.4, 0.3, 0.87])
+"""Direction towards the sun (world frame): Lambert shading and shadows."""
+
+
+def _hash01(cells: NDArray[np.int64]) -> FloatArray:
+    """A repeatable pseudo-random value in [0, 1) per integer cell (N, 3)."""
+    h = (cells[:, 0] * 73856093) ^ (cells[:, 1] * 19349663) ^ (cells[:, 2] * 83492791)
+    h = (h ^ (h >> 13)) * 1274126177
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF).astype(float) / float(0x1000000)
+
+
+def value_noise(p: FloatArray, frequency: float) -> FloatArray:
+    """Trilinear value noise in [0, 1) at world points (N, 3), cells 1 / frequency wide."""
+    q = p * frequency
+    c = np.floor(q).astype(np.int64)
+    f = q - c
+    w = f * f * (3.0 - 2.0 * f)  # smoothstep
+    out = np.zeros(len(p))
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                corner = c + np.array([dx, dy, dz])
+                wt = (
+                    (w[:, 0] if dx else 1 - w[:, 0])
+                    * (w[:, 1] if dy else 1 - w[:, 1])
+                    * (w[:, 2] if dz else 1 - w[:, 2])
+                )
+                out += wt * _hash01(corner)
+    return out
+
+
+def texture(p: FloatArray, model: str) -> FloatArray:
+    """Brightness factor (N,) around 1 of surface points (N, 3) under a texture model."""
+    if model == "flat":
+        return np.ones(len(p))
+    if model == "noise":
+        n = 0.5 * value_noise(p, 1.3) + 0.3 * value_noise(p, 4.1) + 0.2 * value_noise(p, 13.0)
+        return 0.55 + 0.9 * n
+    tex = 0.5 + 0.25 * np.sin(9.0 * p[:, 0] + 4.0 * p[:, 2]) * np.sin(7.0 * p[:, 1] + 3.0 * p[:, 2])
+    tex += 0.15 * np.sin(31.0 * p[:, 0]) * np.sin(29.0 * p[:, 1] + 17.0 * p[:, 2])
+    return 0.6 + 0.8 * tex
+
+
+def lane_marking(p: FloatArray) -> NDArray[np.bool_]:
+    """Ground points (N, 3) on a painted line: dashed lane lines at y = +-1.8 m (3 m of paint,
+    6 m gap) and solid edge lines at y = +-5.2 m, 0.15 m wide, along world x."""
+    y, x = p[:, 1], p[:, 0]
+    dashed = (np.abs(np.abs(y) - 1.8) < 0.075) & (np.mod(x, 9.0) < 3.0)
+    solid = np.abs(np.abs(y) - 5.2) < 0.075
+    return dashed | solid
+
+
+def in_shadow(scene: Scene, points: FloatArray, normals: FloatArray) -> NDArray[np.bool_]:
+    """Surface points (N, 3) from which the sun is hidden by another surface."""
+    o = points + 1e-3 * normals
+    d = np.broadcast_to(SUN, o.shape)
+    hidden = np.zeros(len(o), bool)
+    for prim in scene.primitives:
+        c, r = prim.bounding_sphere()
+        if not np.isfinite(r):
+            continue  # the ground does not shade itself
+        oc = c - o
+        tc = oc @ SUN
+        d2 = np.einsum("ij,ij->i", oc, oc) - tc * tc
+        cand = np.nonzero(~hidden & (d2 <= r * r) & (tc > -r))[0]
+        if len(cand) == 0:
+            continue
+        t, _ = prim.intersect(o[cand], d[cand])
+        hidden[cand[np.isfinite(t) & (t > 0)]] = True
+    return hidden
+
+
 def render(
-    scene: Scene, camera: Camera, T_world_cam: FloatArray, rng: np.random.Generator
+    scene: Scene,
+    camera: Camera,
+    T_world_cam: FloatArray,
+    rng: np.random.Generator,
+    texture_model: str = "sines",
+    lane_markings: bool = False,
+    shadows: bool = False,
 ) -> CameraView:
-    """Ray-cast every pixel centre through the camera model (occlusion included)."""
+    """Ray-cast every pixel centre through the camera model (occlusion included): Lambert shading
+    under a fixed sun, a texture model (:data:`TEXTURES`), optionally painted lane lines on the
+    ground and the sun's shadows."""
+    if texture_model not in TEXTURES:
+        raise ConfigError(f"unknown texture {texture_model!r}; choose one of {', '.join(TEXTURES)}")
     rays = camera.unproject(camera.pixel_grid())
     R, o = T_world_cam[:3, :3], T_world_cam[:3, 3]
     dirs = rays @ R.T
     hits = scene.cast(o, dirs)
     inst = scene.instance_of(hits.primitive).reshape(camera.height, camera.width)
-    # shading: Lambert with a fixed sun, a procedural texture so that images carry features
-    sun = np.array([0.4, 0.3, 0.87])
-    sun /= np.linalg.norm(sun)
-    lambert = np.clip(hits.normal @ sun, 0.0, 1.0)
+    lambert = np.clip(hits.normal @ SUN, 0.0, 1.0)
     albedo = scene.albedo_of(hits.primitive)
+    hit = hits.primitive >= 0
     p = o + dirs * np.where(np.isfinite(hits.t), hits.t, 0.0)[:, None]
-    tex = 0.5 + 0.25 * np.sin(9.0 * p[:, 0] + 4.0 * p[:, 2]) * np.sin(7.0 * p[:, 1] + 3.0 * p[:, 2])
-    tex += 0.15 * np.sin(31.0 * p[:, 0]) * np.sin(29.0 * p[:, 1] + 17.0 * p[:, 2])
-    grey = albedo * (0.35 + 0.65 * lambert) * (0.6 + 0.8 * tex)
+    if lane_markings or shadows:
+        planes = np.array([not np.isfinite(q.bounding_sphere()[1]) for q in scene.primitives])
+        on_ground = hit & np.r_[planes, False][hits.primitive]
+        if lane_markings:
+            albedo = np.where(on_ground & lane_marking(p), 0.85, albedo)
+        if shadows:
+            shade = np.zeros(len(p), bool)
+            lit = np.nonzero(hit & (lambert > 0))[0]
+            shade[lit] = in_shadow(scene, p[lit], hits.normal[lit])
+            lambert = np.where(shade, 0.0, lambert)
+    grey = albedo * (0.35 + 0.65 * lambert) * texture(p, texture_model)
     sky = 0.75 + 0.2 * np.clip(-dirs[:, 2], -1, 1)
-    grey = np.where(hits.primitive >= 0, grey, sky)
+    grey = np.where(hit, grey, sky)
     # pixels without a viewing ray (a fisheye's corners beyond its field of view) stay black
     grey = np.where(np.isfinite(dirs).all(axis=1), grey, 0.0)
     tint = np.array([0.9, 1.0, 1.05])

@@ -101,6 +101,35 @@ def tree(
     return s
 
 
+def pole(position_xy: tuple[float, float], radius: float, height: float, instance: int) -> Scene:
+    """A street pole: a thin vertical cylinder with a lamp arm at the top."""
+    x, y = position_xy
+    s = Scene()
+    s.add(
+        Cylinder(np.array([x, y, 0.0]), np.array([0.0, 0.0, 1.0]), height, radius), instance, 0.55
+    )
+    s.add(
+        Box(np.array([x, y, height - 0.1]), np.eye(3), np.array([0.6, 0.08, 0.06])), instance, 0.7
+    )
+    return s
+
+
+def building(
+    T_world_body: FloatArray, size: tuple[float, float, float], instance: int, albedo: float
+) -> Scene:
+    """A building: a box ``size`` = (depth, width, height) m standing on the ground, and a
+    darker roof slab that overhangs it a little (a second roof line)."""
+    d, w, h = size
+    s = Scene()
+    s.add(_box(T_world_body, (0.0, 0.0, h / 2), (d / 2, w / 2, h / 2)), instance, albedo)
+    s.add(
+        _box(T_world_body, (0.0, 0.0, h + 0.15), (d / 2 + 0.3, w / 2 + 0.3, 0.15)),
+        instance,
+        0.5 * albedo,
+    )
+    return s
+
+
 SHAPES: dict[str, Callable[[FloatArray, int], Scene]] = {
     "jackal": jackal,
     "car": car,

@@ -14,7 +14,8 @@ from numpy.typing import NDArray
 
 from icpnp.config import ObjectiveConfig, SolverConfig
 from icpnp.config.calibration import Loss
-from icpnp.residuals import Linearization, Problem
+from icpnp.residuals import Linearization
+from icpnp.residuals.problem import Stacked
 
 FloatArray = NDArray[np.float64]
 
@@ -104,7 +105,7 @@ class LMResult:
 
 
 def levenberg_marquardt(
-    problem: Problem,
+    problem: Stacked,
     T0: FloatArray,
     robust: RobustKernel,
     max_iterations: int,

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from icpnp.config import ObjectiveConfig, QualityConfig
 from icpnp.geometry import invert_T
 from icpnp.methods.lm import RobustKernel
-from icpnp.residuals import Problem
+from icpnp.residuals.problem import Stacked
 
 FloatArray = NDArray[np.float64]
 
@@ -87,7 +87,7 @@ def model_error_prior(cfg: QualityConfig, objective: ObjectiveConfig) -> ModelEr
 
 
 def uncertainty(
-    problem: Problem,
+    problem: Stacked,
     T: FloatArray,
     robust: RobustKernel,
     inflation: float = 1.0,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Sequence
-from typing import cast
+from typing import Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -74,6 +74,21 @@ class Linearization:
         out = np.zeros((len(self.r), 6))
         out[rows] = Ja
         return out
+
+
+class Stacked(Protocol):
+    """What the solver and the covariance read of a problem: a :class:`Problem`, or the scene
+    stage's :class:`~icpnp.residuals.scene.JointProblem`."""
+
+    @property
+    def evaluations(self) -> int: ...
+
+    @property
+    def n_points(self) -> int: ...
+
+    def linearize(self, T_cam_lidar: FloatArray, jacobian: bool = True) -> Linearization: ...
+
+    def nuisances(self, T_cam_lidar: FloatArray) -> FloatArray: ...
 
 
 class Problem:

@@ -1,0 +1,401 @@
+"""The scene stage: from the objects' result, align every scan's depth edges with its image.
+
+One or two objects at one distance cannot separate a turn of the camera from a sideways shift;
+the whole scene can: far depth edges (poles, trunks, house corners at 20-60 m) pin the rotation,
+near ones the translation. Their weakness is the basin: an edge matcher started a few degrees off
+locks onto the wrong edges. Here the objects' result is the start, and the object terms stay in
+the problem (:class:`~icpnp.residuals.scene.JointProblem`), so the scene can only refine it.
+
+Steps (:func:`refine_scene`):
+
+1. per frame with an image, the scan's depth edges (:func:`icpnp.scene.edges.depth_edges`):
+   ground and the objects' own points left out (their outline is the object terms' job);
+2. coarse to fine (``scene.blur_px``): image edges at that blur, one table per orientation
+   (:mod:`icpnp.scene.image`); a joint LM solve from the last level's answer;
+3. the test that the image shows the depth edges at all: the share of depth edges matched at the
+   answer against the share matched with every projection shifted (chance). A scene without
+   structure (no depth edges), or one whose image edges are texture only (matched no better
+   than chance), leaves the result exactly as the objects gave it, and says so.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from icpnp.camera import Camera
+from icpnp.config import CalibrationConfig
+from icpnp.dataset.types import Dataset, Frame
+from icpnp.geometry import pose_error
+from icpnp.methods.lm import fine_kernel, levenberg_marquardt
+from icpnp.observations import Observation
+from icpnp.residuals import SilhouetteModel
+from icpnp.residuals.base import n_nuisances
+from icpnp.residuals.scene import JointProblem, SceneEdgeTerm
+from icpnp.scene.edges import DepthEdges, depth_edges
+from icpnp.scene.image import (
+    N_ORIENTATIONS,
+    ImageEdges,
+    image_edges,
+    orientation_bin,
+    pyramid_scale,
+    stack_tables,
+)
+from icpnp.silhouette import ScanGeometry
+from icpnp.verdict import INFO, WARN, Check
+
+if TYPE_CHECKING:
+    from icpnp.result import CalibrationResult
+
+FloatArray = NDArray[np.float64]
+
+SHIFTS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], float)
+SHIFTS /= np.linalg.norm(SHIFTS, axis=1, keepdims=True)
+IMAGE_MARGIN_PX = 10.0
+"""Depth edges projecting up to this far outside the image (at the objects' result) are kept:
+the refinement may bring them in."""
+
+
+@dataclass
+class FrameEdges:
+    """One frame's depth edges and what they are matched against."""
+
+    stem: str
+    edges: DepthEdges
+    image: NDArray[np.uint8]
+    n_found: int
+    """Depth edges found before the subsample."""
+    spacing_px: float
+    """The image distance between neighbouring edge points of one outline (one column)."""
+
+
+@dataclass
+class SceneOutcome:
+    """What the scene stage did.
+
+    Attributes:
+        status: ``refined`` (the result moved to the joint solve's), ``no-structure`` (no depth
+            edges to work with), ``no-match`` (the image's edges do not show the depth edges:
+            matched no better than chance), ``no-images`` (no frame has an image).
+        T_cam_lidar: the joint solve's answer (the object result's when not ``refined``).
+        problem: the joint problem at the finest level (for the covariance), when refined.
+        frames: per frame, the depth edges used.
+        support_before, support_after, chance: shares of depth edges matched at the objects'
+            result, at the joint answer, and with the answer's projections shifted.
+    """
+
+    status: str
+    T_cam_lidar: FloatArray
+    problem: JointProblem | None = None
+    frames: list[FrameEdges] = field(default_factory=list)
+    support_before: float = float("nan")
+    support_after: float = float("nan")
+    chance: float = float("nan")
+    n_edges: int = 0
+    levels: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def refined(self) -> bool:
+        return self.status == "refined"
+
+    def message(self) -> str:
+        """One line for the report."""
+        if self.status == "no-images":
+            return "scene stage: no frame has an image (objects only)"
+        if self.status == "no-structure":
+            return (
+                f"scene stage: nothing to work with ({self.n_edges} depth edges off the ground "
+                "and the objects): the result is the objects' alone"
+            )
+        share = (
+            f"{100 * self.support_after:.0f}% of {self.n_edges} depth edges on an image edge "
+            f"(chance {100 * self.chance:.0f}%, {100 * self.support_before:.0f}% at the objects' "
+            "result)"
+        )
+        if self.status == "no-match":
+            return (
+                f"scene stage: the image's edges do not show the scan's depth edges ({share}): "
+                "the result is the objects' alone"
+            )
+        return f"scene stage: refined with {len(self.frames)} frames' scene edges: {share}"
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "edges": self.n_edges,
+            "frames": {f.stem: len(f.edges) for f in self.frames},
+            "support_before": _finite(self.support_before),
+            "support_after": _finite(self.support_after),
+            "chance": _finite(self.chance),
+            "levels": self.levels,
+            "seconds": self.seconds,
+        }
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def frame_edges(
+    frame: Frame,
+    camera: Camera,
+    T_cam_lidar: FloatArray,
+    cfg: CalibrationConfig,
+    object_points: list[FloatArray],
+    geometry: ScanGeometry | None = None,
+    ground: NDArray[np.bool_] | None = None,
+    rng: np.random.Generator | None = None,
+) -> FrameEdges | None:
+    """The depth edges of one frame's scan that the scene stage uses (None: no image)."""
+    if frame.image is None:
+        return None
+    sc, ex = cfg.scene, cfg.extraction
+    pts = frame.cloud.points
+    rng = rng if rng is not None else np.random.default_rng(0)
+    r = np.linalg.norm(pts, axis=1)
+    use = np.isfinite(r) & (r >= ex.min_range_m) & (r <= min(ex.max_range_m, 2 * sc.max_range_m))
+    if geometry is None:
+        geometry = ScanGeometry.from_cloud(frame.cloud)
+    if ground is None:
+        from icpnp.objects.segment import remove_ground
+
+        ground = remove_ground(pts, ex, np.random.default_rng(0), candidates=use).mask
+    fg = use & ~ground & (r <= sc.max_range_m)
+    own = [p for p in object_points if len(p)]
+    if own and fg.any():
+        tree = cKDTree(np.concatenate(own))
+        near, _ = tree.query(pts[fg], distance_upper_bound=max(sc.object_margin_m, 1e-6))
+        d = np.full(len(pts), np.inf)
+        d[fg] = near
+        fg &= ~(d <= sc.object_margin_m)
+    e = depth_edges(
+        pts, geometry, use, frame.cloud.field("ring"), sc.min_jump_m, sc.min_jump_ratio, fg
+    )
+    if len(e):
+        R, t = T_cam_lidar[:3, :3], T_cam_lidar[:3, 3]
+        uv, valid = camera.project(e.points_lidar @ R.T + t)
+        m = IMAGE_MARGIN_PX
+        with np.errstate(invalid="ignore"):
+            inside = (
+                valid
+                & (uv[:, 0] > -m)
+                & (uv[:, 0] < camera.width - 1 + m)
+                & (uv[:, 1] > -m)
+                & (uv[:, 1] < camera.height - 1 + m)
+            )
+        _, ok = e.normals_uv(camera, T_cam_lidar)
+        e = e.subset(inside & ok)
+    n_found = len(e)
+    if n_found > sc.max_edges_per_frame:
+        e = e.subset(np.sort(rng.choice(n_found, sc.max_edges_per_frame, replace=False)))
+    spacing = float(camera.fx * geometry.azimuth_step_rad)
+    return FrameEdges(frame.stem, e, frame.image, n_found, spacing)
+
+
+def _weight(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
+    """Independent measurements per edge point: its spacing to the next sample of its outline
+    (thinned by the subsample) over the correlation length."""
+    thin = f.n_found / max(len(f.edges), 1)
+    along_px = camera.fx * f.edges.along_rad * np.sqrt(thin)
+    return np.minimum(1.0, along_px / cfg.scene.correlation_px)
+
+
+def _sigma(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
+    """Each edge's error: the image edge's, and the outline's place in the sampling gap
+    (uniform over it)."""
+    return np.hypot(cfg.scene.sigma_px, camera.fx * f.edges.gap_rad / np.sqrt(12.0))
+
+
+def scene_terms(
+    frames: list[FrameEdges],
+    per_frame: list[ImageEdges],
+    camera: Camera,
+    T_cam_lidar: FloatArray,
+    cfg: CalibrationConfig,
+    n_observations: int,
+    scale_px: float,
+) -> list[SceneEdgeTerm]:
+    """One term per frame, orientations taken at T_cam_lidar."""
+    tables = stack_tables(per_frame)
+    level = per_frame[0].scale if per_frame else 1
+    terms = []
+    for i, f in enumerate(frames):
+        n_uv, _ = f.edges.normals_uv(camera, T_cam_lidar)
+        table = N_ORIENTATIONS * i + orientation_bin(n_uv)
+        terms.append(
+            SceneEdgeTerm(
+                f.edges.points_lidar,
+                table,
+                tables,
+                camera,
+                _sigma(f, camera, cfg),
+                scale_px,
+                _weight(f, camera, cfg),
+                n_nuisances(n_observations),
+                table_scale=level,
+            )
+        )
+    return terms
+
+
+def support(
+    terms: list[SceneEdgeTerm], T_cam_lidar: FloatArray, match_px: float, shift_px: float = 0.0
+) -> float:
+    """Share of the terms' depth edges within ``match_px`` of an image edge of their orientation
+    at T_cam_lidar; with ``shift_px``, the mean share over eight shifted projections."""
+    hits, total = 0.0, 0
+    T = np.asarray(T_cam_lidar, float)
+    for t in terms:
+        uv, valid = t.camera.project(t.points_lidar @ T[:3, :3].T + T[:3, 3])
+        uv, tab = uv[valid], t.table[valid]
+        total += len(t.points_lidar)
+        if not len(uv):
+            continue
+        shifts = SHIFTS * shift_px if shift_px > 0 else np.zeros((1, 2))
+        for s in shifts:
+            d, _ = t.lookup(uv + s, tab)
+            hits += float((d <= match_px).sum()) / len(shifts)
+    return hits / max(total, 1)
+
+
+def refine_scene(
+    dataset: Dataset,
+    observations: list[Observation],
+    T_objects: FloatArray,
+    cfg: CalibrationConfig,
+    mask_dilation_px: float = 0.0,
+    geometries: dict[str, tuple[ScanGeometry, NDArray[np.bool_]]] | None = None,
+    object_points: dict[str, list[FloatArray]] | None = None,
+) -> SceneOutcome:
+    """The scene stage from the objects' result ``T_objects`` (see the module docstring).
+
+    ``geometries``: per frame stem, the scan's geometry and ground mask when an extraction
+    computed them; ``object_points``: per stem, the object points to leave out (default: the
+    observations' own points)."""
+    t0 = time.perf_counter()
+    camera = dataset.camera
+    T0 = np.asarray(T_objects, float)
+    if object_points is None:
+        object_points = {}
+        for o in observations:
+            object_points.setdefault(o.frame, []).append(o.points_lidar)
+    geometries = geometries or {}
+    frames: list[FrameEdges] = []
+    rng = np.random.default_rng(0)
+    any_image = False
+    for f in dataset.frames:
+        if f.image is None:
+            continue
+        any_image = True
+        geo, ground = geometries.get(f.stem, (None, None))
+        fe = frame_edges(f, camera, T0, cfg, object_points.get(f.stem, []), geo, ground, rng)
+        if fe is not None and len(fe.edges):
+            frames.append(fe)
+    if not any_image:
+        return SceneOutcome("no-images", T0, seconds=time.perf_counter() - t0)
+    n_edges = sum(len(f.edges) for f in frames)
+    sc = cfg.scene
+    if n_edges < sc.min_matched:
+        return SceneOutcome(
+            "no-structure", T0, frames=frames, n_edges=n_edges, seconds=time.perf_counter() - t0
+        )
+    model = SilhouetteModel(observations, camera, cfg.objective)
+    robust = fine_kernel(cfg.objective)
+    T = T0.copy()
+    problem: JointProblem | None = None
+    terms: list[SceneEdgeTerm] = []
+    levels: list[dict[str, Any]] = []
+    before = float("nan")
+    valid = None
+    if camera.distortion_model != "none":  # a fisheye's image circle: its rim is no edge
+        rays = camera.unproject(camera.pixel_grid())
+        valid = np.isfinite(rays).all(axis=1).reshape(camera.height, camera.width)
+    for blur in sc.blur_px:
+        k = pyramid_scale(blur)
+        per_frame = [image_edges(f.image, blur, valid=valid, scale=k) for f in frames]
+        scale = 2.0 * blur + 1.0
+        terms = scene_terms(frames, per_frame, camera, T, cfg, len(observations), scale)
+        if not np.isfinite(before):
+            before = support(terms, T0, sc.match_px)
+        problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
+        lm = levenberg_marquardt(problem, T, robust, sc.iterations, cfg.solver)
+        T = lm.T_cam_lidar
+        levels.append(
+            {"blur_px": blur, "iterations": lm.iterations, "edge_density": _density(per_frame)}
+        )
+    # the finest level's tables judge the match (the same ones for the objects' result)
+    before = support(terms, T0, sc.match_px)
+    after = support(terms, T, sc.match_px)
+    chance = support(terms, T, sc.match_px, sc.chance_shift_px)
+    out = SceneOutcome(
+        "refined",
+        T,
+        problem,
+        frames,
+        before,
+        after,
+        chance,
+        n_edges,
+        levels,
+    )
+    if after - chance < sc.min_support or (after - chance) * n_edges < sc.min_matched:
+        out.status, out.T_cam_lidar, out.problem = "no-match", T0, None
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+def _density(per_frame: list[ImageEdges]) -> float:
+    return float(np.mean([e.density for e in per_frame])) if per_frame else 0.0
+
+
+AXES = ("roll", "pitch", "yaw", "x", "y", "z")
+
+
+def agreement(
+    objects: CalibrationResult, scene: CalibrationResult, max_sigma: float
+) -> list[Check]:
+    """WARN when the scene result and the objects-only result it started from differ by more
+    than ``max_sigma`` of their combined sigmas on some axis (lidar axes, as the sigmas are),
+    naming both results; else an info line with the largest departure."""
+    e = pose_error(scene.T_cam_lidar, objects.T_cam_lidar)
+    diff = np.r_[e.rpy_deg, e.translation_xyz_m]
+    so = np.r_[objects.uncertainty.sigma_rpy_deg, objects.uncertainty.sigma_xyz_m]
+    ss = np.r_[scene.uncertainty.sigma_rpy_deg, scene.uncertainty.sigma_xyz_m]
+    z = np.abs(diff) / np.maximum(np.hypot(so, ss), 1e-12)
+    k = int(np.argmax(z))
+
+    def show(r: CalibrationResult) -> str:
+        T = r.T_cam_lidar
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
+        return (
+            "rpy "
+            + " ".join(f"{v:+.3f}" for v in rpy)
+            + " deg, t "
+            + " ".join(f"{v:+.4f}" for v in T[:3, 3])
+            + " m"
+        )
+
+    unit = "deg" if k < 3 else "cm"
+    size = diff[k] if k < 3 else 100 * diff[k]
+    what = (
+        f"the scene result and the objects-only result differ by {size:+.2f} {unit} in "
+        f"{AXES[k]} ({z[k]:.1f} sigma; {e.rotation_deg:.2f} deg, {100 * e.translation_m:.1f} cm "
+        "in all)"
+    )
+    if z[k] > max_sigma:
+        return [
+            Check(
+                "scene-agreement",
+                WARN,
+                f"{what}: scene {show(scene)}; objects only {show(objects)}. One of them is "
+                "off: check the masks and the scene overlay before using it",
+            )
+        ]
+    return [Check("scene-agreement", INFO, what)]

@@ -50,7 +50,8 @@ from icpnp.quality import (
     uncertainty,
 )
 from icpnp.quality.checks import START_CHECKS
-from icpnp.residuals import SilhouetteModel
+from icpnp.residuals import Problem, SilhouetteModel
+from icpnp.residuals.scene import JointProblem, SceneEdgeTerm
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
 from icpnp.verdict import INFO, Check
@@ -160,6 +161,11 @@ def calibrate_observed(
         result.uncertainty.bootstrap = boot
         result.checks += bootstrap_check(boot, len(observations), cfg.quality)
         timings["bootstrap"] = time.perf_counter() - t0
+    if cfg.scene.mode != "off":
+        t0 = time.perf_counter()
+        say("refining with the whole scene's depth edges")
+        result = _scene_stage(dataset, observations, extraction, result, method, cfg, mounting)
+        timings["scene"] = time.perf_counter() - t0
     result.timings_s = timings
     if extraction is not None:
         result.extraction = extraction.summary()
@@ -167,6 +173,76 @@ def calibrate_observed(
         result.checks = list(extraction.notes) + result.checks
     result.checks = prepared + result.checks
     return result, observations
+
+
+def _scene_stage(
+    dataset: Dataset,
+    observations: list[Observation],
+    extraction: Extraction | None,
+    result: CalibrationResult,
+    method: str,
+    cfg: CalibrationConfig,
+    mounting: str | None,
+) -> CalibrationResult:
+    """The scene stage (:mod:`icpnp.scene`) from the objects' result: the joint result, judged
+    again (covariance of the joint problem, every check, and whether it agrees with the
+    objects' result), or the objects' result with the reason the scene could not help."""
+    from icpnp.scene import refine_scene
+    from icpnp.scene.refine import agreement
+
+    if cfg.scene.mode == "on" and not any(f.image is not None for f in dataset.frames):
+        raise CalibrationError(
+            "scene.mode is on but no frame has an image (give the images, or --scene off)"
+        )
+    geometries = (
+        {s: (g.geometry, g.ground.mask) for s, g in extraction.segmentation.items()}
+        if extraction is not None
+        else None
+    )
+    outcome = refine_scene(
+        dataset,
+        observations,
+        result.T_cam_lidar,
+        cfg,
+        result.mask_dilation_px or 0.0,
+        geometries,
+    )
+    log.info("%s", outcome.message())
+    summary = outcome.summary()
+    summary["objects_only"] = {
+        "T_cam_lidar": result.T_cam_lidar.tolist(),
+        "sigma_rpy_deg": list(result.uncertainty.sigma_rpy_deg),
+        "sigma_xyz_m": list(result.uncertainty.sigma_xyz_m),
+        "verdict": result.verdict,
+    }
+    note = Check("scene", INFO, outcome.message())
+    if not outcome.refined or outcome.problem is None:
+        result.scene = summary
+        result.checks = [*result.checks, note]
+        return result
+    trace = MethodTrace(
+        outcome.T_cam_lidar,
+        converged=True,
+        iterations=sum(int(lv["iterations"]) for lv in outcome.levels),
+        history=result.history,
+        mask_dilation_px=result.mask_dilation_px,
+    )
+    judged = assess(
+        observations,
+        dataset.camera,
+        trace,
+        result.T_init,
+        method,
+        cfg,
+        check_deviation=mounting != "all",
+        scene_terms=outcome.problem.scene,
+    )
+    judged.start = result.start
+    kept = [c for c in result.checks if c.code.startswith("bootstrap")]
+    judged.checks = [*judged.checks, *kept, note]
+    judged.checks += agreement(result, judged, cfg.scene.agreement_sigma)
+    judged.scene = summary
+    return judged
 
 
 def _prepare(
@@ -497,16 +573,19 @@ def assess(
     method: str,
     cfg: CalibrationConfig,
     check_deviation: bool = True,
+    scene_terms: Sequence[SceneEdgeTerm] = (),
 ) -> CalibrationResult:
     """Judge a method's estimate: per-observation residuals, the covariance of the default
-    objective at it, and every check (the verdict is theirs)."""
+    objective at it (with ``scene_terms``, of the joint problem of the scene stage), and every
+    check (the verdict is theirs)."""
     T = trace.T_cam_lidar
     reports = [
         observation_report(o, camera, T, cfg.objective.mask_sigma_px, cfg.objective.box_sigma_px)
         for o in obs
     ]
     model = SilhouetteModel(obs, camera, cfg.objective)
-    problem = model.problem(T, mask_dilation_px=trace.mask_dilation_px or 0.0)
+    objects = model.problem(T, mask_dilation_px=trace.mask_dilation_px or 0.0)
+    problem: Problem | JointProblem = JointProblem(objects, scene_terms) if scene_terms else objects
     robust = fine_kernel(cfg.objective)
     unc = uncertainty(
         problem,

@@ -40,6 +40,8 @@ class CalibrationResult:
         object_indices: (frame, object) -> indices of the object's points in the frame's scan.
         mask_dilation_px: the outline offset shared by every mask, estimated with the
             extrinsic (masks drawn too wide: positive), pixels; None when not estimated.
+        scene: what the scene stage did (:meth:`icpnp.scene.SceneOutcome.summary`, with the
+            object-only result it started from); empty when it did not run.
     """
 
     T_cam_lidar: FloatArray
@@ -56,6 +58,7 @@ class CalibrationResult:
     extraction: dict[str, Any] = field(default_factory=dict)
     object_indices: dict[tuple[str, str], NDArray[np.int64]] = field(default_factory=dict)
     mask_dilation_px: float | None = None
+    scene: dict[str, Any] = field(default_factory=dict)
 
     def _messages(self, level: str) -> list[str]:
         return [c.message for c in self.checks if c.level == level]
@@ -131,4 +134,5 @@ class CalibrationResult:
             "quality": {"ok": self.quality_ok, "reasons": self.quality_reasons},
             "timings_s": self.timings_s,
             "extraction": self.extraction,
+            "scene": self.scene,
         }

@@ -63,7 +63,8 @@ def calibrate(
         typer.Option(
             help=(
                 "Configuration YAML: any of the sections solver, start, objective, default, "
-                "closest, keypoints, quality, extraction, rig (a run's config.yaml lists them all)."
+                "closest, keypoints, quality, extraction, rig, scene (a run's config.yaml lists "
+                "them all)."
             ),
             rich_help_panel="Method",
         ),
@@ -74,6 +75,16 @@ def calibrate(
             "--set",
             metavar="SECTION.KEY=VALUE",
             help="Change one configuration value (repeatable), e.g. objective.fine_loss=huber.",
+            rich_help_panel="Method",
+        ),
+    ] = None,
+    scene: Annotated[
+        str | None,
+        typer.Option(
+            help=(
+                "Scene refinement after the objects: auto (where frames have images), on (and "
+                "an error without images), off (objects only). Same as --set scene.mode=..."
+            ),
             rich_help_panel="Method",
         ),
     ] = None,
@@ -109,6 +120,11 @@ def calibrate(
     from icpnp.pipeline import results_folder, run_calibration
 
     setup_logging(logging.ERROR if quiet else logging.WARNING)
+    changes = parse_sets(set_)
+    if scene is not None:
+        if scene not in ("auto", "on", "off"):
+            fail(f"--scene: {scene!r} is not one of auto, on, off")
+        changes["scene.mode"] = scene
     try:
         with progress_display(not (quiet or json_)) as progress:
             result = run_calibration(
@@ -119,7 +135,7 @@ def calibrate(
                 mounting=mounting,
                 start=start,
                 config_path=config,
-                config_changes=parse_sets(set_),
+                config_changes=changes,
                 dataset_format=dataset_format,
                 read_options=read_options,
                 report=not no_report,

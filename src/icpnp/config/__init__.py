@@ -20,6 +20,7 @@ from icpnp.config.calibration import (
     ObjectiveConfig,
     QualityConfig,
     RigConfig,
+    SceneConfig,
     SolverConfig,
     StartConfig,
 )
@@ -60,6 +61,7 @@ __all__ = [
     "QualityConfig",
     "Range",
     "RigConfig",
+    "SceneConfig",
     "Section",
     "SolverConfig",
     "StartConfig",

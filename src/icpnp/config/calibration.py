@@ -467,6 +467,52 @@ class MonitorConfig(Section):
 
 
 @dataclass(frozen=True)
+class SceneConfig(Section):
+    """The scene stage (:mod:`icpnp.scene`): after the objects, every scan's depth edges matched
+    to its image's edges, solved jointly with the object terms."""
+
+    mode: Literal["auto", "on", "off"] = "auto"
+    """``auto``: run where frames have images (and say so when they do not); ``on``: the same,
+    and an error when no frame has an image; ``off``: objects only."""
+    blur_px: Annotated[tuple[float, ...], POSITIVE] = (8.0, 4.0, 2.0, 1.0)
+    """Coarse to fine: the image is blurred by each of these (Gaussian sigma, pixels) before its
+    edges are found, and each level is solved from the last one's answer."""
+    iterations: Count = 12
+    """LM iterations per level."""
+    sigma_px: PosFloat = 1.0
+    """An image edge's location error, pixels (the lidar's own sampling error, a third of a
+    column's width, is added to it)."""
+    correlation_px: PosFloat = 12.0
+    """Length along an outline over which edge errors are taken as shared: each depth-edge
+    point counts as spacing / this many independent measurements."""
+    max_edges_per_frame: Count = 1500
+    """Depth-edge points used per frame at most (a random, seeded subsample)."""
+    min_jump_m: PosFloat = 0.5
+    """A depth edge: the far side at least this much farther than the near side, metres."""
+    min_jump_ratio: NonNegFloat = 0.1
+    """... and at least this share of the near side's range farther."""
+    max_range_m: PosFloat = 60.0
+    """Depth edges farther than this are not used (their lidar points are sparse)."""
+    object_margin_m: NonNegFloat = 0.3
+    """Scan points within this of an object's points are the object terms' own, not the
+    scene's."""
+    match_px: PosFloat = 2.0
+    """A depth edge within this of an image edge of its orientation counts as matched."""
+    chance_shift_px: PosFloat = 8.0
+    """The chance level of matching: the share matched with every projection shifted this much
+    (eight directions), which is what edges that are not the depth edges give."""
+    min_support: Annotated[float, FRACTION] = 0.12
+    """The stage's result is used only when at least this share of its depth edges more than
+    chance is matched ..."""
+    min_matched: Count = 40
+    """... and at least this many depth edges more than chance are matched; otherwise the
+    image's edges do not show the scan's depth edges, and the result is the objects' alone."""
+    agreement_sigma: PosFloat = 3.0
+    """The scene and object-only results disagree (WARN) when they differ by more than this
+    many of the object-only result's sigmas on some axis."""
+
+
+@dataclass(frozen=True)
 class CalibrationConfig(Section):
     """Every section of a calibration (the YAML of ``--config`` and of a run's config.yaml)."""
 
@@ -480,3 +526,4 @@ class CalibrationConfig(Section):
     extraction: ExtractionConfig = field(default_factory=ExtractionConfig)
     rig: RigConfig = field(default_factory=RigConfig)
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)

@@ -5,7 +5,8 @@ A section is a frozen dataclass whose fields carry their own rules in their type
 - ``Literal["huber", "cauchy"]``: one of these choices;
 - ``Annotated[float, Range(gt=0)]``: a number in a range (floats must also be finite);
 - ``Annotated[str, OneOf(names)]``: one of a set of names known only at run time (presets);
-- ``bool``, ``int``, ``float``, ``str`` and fixed-length ``tuple[float, ...]``.
+- ``bool``, ``int``, ``float``, ``str``, fixed-length tuples and ``tuple[float, ...]`` (any
+  length from one).
 
 The rules are checked when a section is built, whether from a YAML mapping
 (:func:`load_section`) or in code (``SolverConfig(max_iterations=0)`` raises too), so a bad value
@@ -111,6 +112,10 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
         return _coerce(args[0] if len(args) == 1 else Any, value, where)
     if origin is tuple:
         items = get_args(tp)
+        if len(items) == 2 and items[1] is Ellipsis:  # tuple[float, ...]: one or more
+            if not isinstance(value, (list, tuple)) or not value:
+                raise ConfigError(f"{where}: expected a list of numbers, got {value!r}")
+            items = (items[0],) * len(value)
         if not isinstance(value, (list, tuple)) or len(value) != len(items):
             raise ConfigError(f"{where}: expected a list of {len(items)} numbers, got {value!r}")
         out = tuple(

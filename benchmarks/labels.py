@@ -32,6 +32,7 @@ Usage::
 
     python benchmarks/labels.py                      # paper scenario, 10 seeds, + timing
     python benchmarks/labels.py --seeds 20 --scenario multi --out bench_out/labels_multi.json
+    python benchmarks/labels.py --scenario street --scene --methods default --no-timing
 
 Prints Markdown tables and writes every scene's numbers to JSON (bench_out/ is git-ignored).
 """
@@ -74,17 +75,28 @@ def score(sim: Simulation, stem: str, labelling: Labelling) -> tuple[int, int, i
 
 
 def extrinsics(
-    sim: Simulation, calib: Dataset, methods: list[str]
+    sim: Simulation, calib: Dataset, methods: list[str], scene: bool = False
 ) -> dict[str, tuple[np.ndarray | None, float]]:
-    """Extrinsic (None when the method failed) and seconds, by name: init, methods, truth."""
+    """Extrinsic (None when the method failed) and seconds, by name: init, methods, truth.
+    ``scene``: the scene images are there, and each method also gives ``<method> + scene``
+    (the scene stage's result; the method's own row is then the objects' result it started
+    from, in the same run)."""
     out: dict[str, tuple[np.ndarray | None, float]] = {"init": (sim.T_cam_lidar_init, 0.0)}
     for method in methods:
         t0 = time.perf_counter()
         try:
-            T = calibrate(calib, sim.T_cam_lidar_init, method).T_cam_lidar
+            res = calibrate(calib, sim.T_cam_lidar_init, method)
+            T = res.T_cam_lidar
         except IcpnpError:  # the method gave no result: counted as failed
-            T = None
-        out[method] = (T, time.perf_counter() - t0)
+            res, T = None, None
+        seconds = time.perf_counter() - t0
+        if scene:
+            before = (res.scene or {}).get("objects_only") if res is not None else None
+            objects_T = np.asarray(before["T_cam_lidar"]) if before else T
+            out[method] = (objects_T, seconds - (res.timings_s.get("scene", 0.0) if res else 0))
+            out[f"{method} + scene"] = (T, seconds)
+        else:
+            out[method] = (T, seconds)
     # a rig that was calibrated once and then bumped: the truth off by a little, random signs
     rng = np.random.default_rng(sim.seed)
     for deg, m in BUMPS:
@@ -102,17 +114,17 @@ def split_frames(n_calib: int, n_holdout: int) -> tuple[list[int], list[int]]:
     return calib, [k for k in range(n) if k not in calib]
 
 
-def run_scene(args: tuple[str, int, list[str], int]) -> list[dict[str, Any]]:
+def run_scene(args: tuple[str, int, list[str], int, bool]) -> list[dict[str, Any]]:
     """Every extrinsic x labeller on one simulated scene."""
-    scenario, seed, methods, n_holdout = args
+    scenario, seed, methods, n_holdout, scene = args
     n_calib = named_scenario(scenario).n_frames
-    sim = simulate(named_scenario(scenario, images=False, n_frames=n_calib + n_holdout), seed=seed)
+    sim = simulate(named_scenario(scenario, images=scene, n_frames=n_calib + n_holdout), seed=seed)
     calib_idx, held_idx = split_frames(n_calib, n_holdout)
     frames = sim.dataset.frames
     calib = dataclasses.replace(sim.dataset, frames=[frames[k] for k in calib_idx])
     parts = {"calib": [frames[k] for k in calib_idx], "held": [frames[k] for k in held_idx]}
     rows = []
-    for name, (T, seconds) in extrinsics(sim, calib, methods).items():
+    for name, (T, seconds) in extrinsics(sim, calib, methods, scene).items():
         row: dict[str, Any] = {"scenario": scenario, "seed": seed, "extrinsic": name}
         row["calibration_seconds"] = seconds
         if T is None:
@@ -228,12 +240,19 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--methods", nargs="*", default=list(METHODS))
     ap.add_argument("--holdout", type=int, default=2, help="extra frames not calibrated on")
+    ap.add_argument(
+        "--scene",
+        action="store_true",
+        help="render the images and add each method's scene-stage result (<method> + scene)",
+    )
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--out", type=Path, default=Path("bench_out/labels.json"))
     args = ap.parse_args()
     t0 = time.perf_counter()
-    jobs = [(args.scenario, seed, args.methods, args.holdout) for seed in range(args.seeds)]
+    jobs = [
+        (args.scenario, seed, args.methods, args.holdout, args.scene) for seed in range(args.seeds)
+    ]
     if args.jobs > 1:
         with mp.Pool(args.jobs) as pool:
             rows = [r for rs in pool.map(run_scene, jobs) for r in rs]

@@ -482,9 +482,16 @@ class SceneConfig(Section):
     sigma_px: PosFloat = 1.0
     """An image edge's location error, pixels (the lidar's own sampling error, a third of a
     column's width, is added to it)."""
-    correlation_px: PosFloat = 12.0
+    correlation_px: PosFloat = 48.0
     """Length along an outline over which edge errors are taken as shared: each depth-edge
-    point counts as spacing / this many independent measurements."""
+    point counts as spacing / this many independent measurements (a whole pole or roof line
+    errs together: the image edge's place, the outline the camera sees from its own place)."""
+    max_gap_px: PosFloat = 4.0
+    """Depth edges whose sampling gap (the angle between the near ray and the far one, in image
+    pixels) is wider than this are not used: the outline could be anywhere in the gap, and seen
+    from the camera's place a rounded or boxy top lies lower still (parallax). A 32-beam
+    lidar's top and bottom edges (1.5 deg: 16 px) are left out, its left and right ones (0.35
+    deg: 4 px) kept."""
     max_edges_per_frame: Count = 1500
     """Depth-edge points used per frame at most (a random, seeded subsample)."""
     min_jump_m: PosFloat = 0.5

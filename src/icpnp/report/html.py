@@ -53,6 +53,9 @@ class FrameSection:
     before: Picture
     after: Picture
     scan: Picture
+    scene: tuple[Picture, Picture] | None = None
+    """The scene pictures (depth edges on image edges) at the objects' result and the final
+    one, when the scene stage ran."""
 
 
 @dataclass
@@ -291,6 +294,29 @@ def frames_section(page: ReportPage) -> str:
         '<section class="card"><h2>Whole scan after calibration <span class="sub">every scan '
         "point in view, coloured by depth: depth edges should meet image edges</span></h2>"
         f'<div class="pair">{scans}</div></section>'
+        f"{scene_section(page)}"
+    )
+
+
+def scene_section(page: ReportPage) -> str:
+    """The scene stage's pictures: each scan's depth edges on the image's edges, at the
+    objects' result and at the final one (empty when the stage did not run)."""
+    scene = page.result.scene or {}
+    drawn = [f for f in page.frames if f.scene is not None]
+    if not scene or not drawn:
+        return ""
+    note = next((c.message for c in page.result.checks if c.code == "scene"), "")
+    rows = [
+        f'<h3 class="frame">Frame {escape(f.stem)}</h3>'
+        f'<div class="pair">{f.scene[0].img()}{f.scene[1].img()}</div>'
+        for f in drawn
+        if f.scene is not None
+    ]
+    return (
+        '<section class="card"><h2>Scene edges <span class="sub">every depth edge of the scan '
+        "(off the ground and the objects): green where an image edge of its orientation is "
+        "within reach, red where none is; grey: the image's edges</span></h2>"
+        f'<p class="note">{escape(note)}</p>{"".join(rows)}</section>'
     )
 
 

@@ -16,6 +16,7 @@ from icpnp.dataset.types import Dataset
 from icpnp.report.chart import chart_png, chart_svg, convergence_charts, stack
 from icpnp.report.html import FrameSection, Picture, ReportPage, render
 from icpnp.report.pictures import FramePictures, encode, frame_pictures
+from icpnp.report.scene import ScenePictures, scene_pictures
 from icpnp.result import CalibrationResult
 
 REPORT_FILE = "report.html"
@@ -60,6 +61,24 @@ def _section(fp: FramePictures, files: dict[str, bytes]) -> FrameSection:
     )
 
 
+def _scene_pictures(sp: ScenePictures) -> tuple[Picture, Picture]:
+    n = f"{sp.n_edges:,} depth edges"
+    return (
+        Picture(
+            encode(sp.before, ".jpg", 88),
+            "image/jpeg",
+            f"<b>objects only</b> · {n}, {100 * sp.matched_before:.0f}% on an image edge",
+            f"{sp.stem} scene before",
+        ),
+        Picture(
+            encode(sp.after, ".jpg", 88),
+            "image/jpeg",
+            f"<b>with the scene stage</b> · {n}, {100 * sp.matched_after:.0f}% on an image edge",
+            f"{sp.stem} scene after",
+        ),
+    )
+
+
 def write_report(
     out_dir: str | os.PathLike[str],
     dataset: Dataset,
@@ -86,7 +105,9 @@ def write_report(
     Returns:
         name -> written path: ``report`` (``OUTDIR/report.html``), ``convergence`` (when the
         result has a history) and ``<stem>_before``, ``<stem>_after``, ``scan_<stem>`` for
-        ``OUTDIR/pictures/<stem>_before.png``, ``<stem>_after.png``, ``scan_<stem>.png``.
+        ``OUTDIR/pictures/<stem>_before.png``, ``<stem>_after.png``, ``scan_<stem>.png``, and
+        when the scene stage ran, ``scene_<stem>_before`` / ``scene_<stem>_after`` (its depth
+        edges on the image's edges at the objects' result and at the final one).
     """
     out = Path(out_dir)
     written: dict[str, Path] = {}
@@ -103,7 +124,15 @@ def write_report(
             files[kind] = encode(img, ".png")
             written[name] = out / PICTURES_DIR / f"{name}.png"
             atomic_write_bytes(written[name], files[kind])
-        sections.append(_section(fp, files))
+        section = _section(fp, files)
+        sp = scene_pictures(dataset, frame, result, config, max_width_px)
+        if sp is not None:
+            section.scene = _scene_pictures(sp)
+            for kind, img in (("before", sp.before), ("after", sp.after)):
+                name = f"scene_{stem}_{kind}"
+                written[name] = out / PICTURES_DIR / f"{name}.png"
+                atomic_write_bytes(written[name], encode(img, ".png"))
+        sections.append(section)
     charts = convergence_charts(result.history)
     if charts:
         written["convergence"] = out / PICTURES_DIR / "convergence.png"

@@ -16,6 +16,7 @@ covariance, which see one problem.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,10 +26,16 @@ from icpnp.matching import FieldStack
 from icpnp.residuals.base import Rows, chain_pose
 from icpnp.residuals.problem import Linearization, Problem
 
+if TYPE_CHECKING:
+    from icpnp.scene.image import EdgeLines
+
 FloatArray = NDArray[np.float64]
 
 SCENE = 4
 """Term code of the scene rows (after :data:`~icpnp.residuals.base.MISS`)."""
+LINE_REACH_PX = 3.0
+"""Points this close to an edge (table pixels) are measured to its line (see
+:class:`SceneEdgeTerm`); farther ones to the nearest edge pixel."""
 
 
 class SceneEdgeTerm:
@@ -49,6 +56,7 @@ class SceneEdgeTerm:
         in_covariance: bool = True,
         frame_index: NDArray[np.int64] | None = None,
         table_scale: int = 1,
+        lines: EdgeLines | None = None,
     ) -> None:
         self.points_lidar = np.asarray(points_lidar, float)
         self.table = np.asarray(table, np.int64)
@@ -62,15 +70,47 @@ class SceneEdgeTerm:
         self.frame_index = frame_index
         self.table_scale = int(table_scale)
         """The tables are this many times smaller than the image (a coarse level)."""
+        self.lines = lines
+        """The tables' edge pixels: a point within :data:`LINE_REACH_PX` of an edge is measured
+        to that edge's line (signed), not to the nearest edge pixel's centre."""
 
     def lookup(self, uv: FloatArray, table: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
-        """Distance (image pixels) and its gradient at image pixels uv (N, 2)."""
+        """Distance (image pixels) and its gradient at image pixels uv (N, 2). Near an edge
+        (with ``lines``) the distance is signed: the side of the edge's line the point is on."""
         k = self.table_scale
-        if k == 1:
-            d, g, _ = self.tables.lookup(uv, table)
-            return d, g
-        d, g, _ = self.tables.lookup((uv + 0.5) / k - 0.5, table)
-        return d * k, g
+        q = uv if k == 1 else (uv + 0.5) / k - 0.5
+        d, g, _ = self.tables.lookup(q, table)
+        if self.lines is not None and len(q):
+            self._to_lines(q, table, d, g)
+        return (d, g) if k == 1 else (d * k, g)
+
+    def _to_lines(
+        self, q: FloatArray, table: NDArray[np.int64], d: FloatArray, g: FloatArray
+    ) -> None:
+        """Replace (in place) the distance and gradient of points near an edge by the signed
+        distance to the nearest edge pixel's line and its normal."""
+        lines = self.lines
+        assert lines is not None
+        near = np.flatnonzero(d <= LINE_REACH_PX)
+        if not len(near):
+            return
+        t = table[near]
+        w, h = self.tables.width[t], self.tables.height[t]
+        u, v = q[near, 0], q[near, 1]
+        inside = (u >= -0.5) & (v >= -0.5) & (u < w - 0.5) & (v < h - 0.5)
+        iu = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
+        iv = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
+        j = lines.nearest[self.tables.offset[t] + iv * w + iu]
+        ok = inside & (j >= 0)
+        near, j = near[ok], j[ok]
+        e = lines.points_uv[j].astype(float)
+        n = lines.normals_uv[j].astype(float)
+        dq = q[near] - e
+        perp = dq[:, 0] * n[:, 0] + dq[:, 1] * n[:, 1]
+        along = dq[:, 1] * n[:, 0] - dq[:, 0] * n[:, 1]
+        on = np.abs(along) <= 1.0  # beyond the pixel's span: the end of an edge, a point
+        d[near[on]] = perp[on]
+        g[near[on]] = n[on]
 
     def distances(self, T_cam_lidar: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
         """(N,) distance of each projected point to its nearest image edge of its orientation,
@@ -79,7 +119,8 @@ class SceneEdgeTerm:
         uv, valid = self.camera.project(self.points_lidar @ T[:3, :3].T + T[:3, 3])
         d = np.full(len(uv), np.inf)
         if valid.any():
-            d[valid], _ = self.lookup(uv[valid], self.table[valid])
+            dv, _ = self.lookup(uv[valid], self.table[valid])
+            d[valid] = np.abs(dv)
         return d, valid
 
     def _robust(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:

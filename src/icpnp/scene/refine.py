@@ -45,7 +45,7 @@ from icpnp.scene.image import (
     image_edges,
     orientation_bin,
     pyramid_scale,
-    stack_tables,
+    stack_lines,
 )
 from icpnp.silhouette import ScanGeometry
 from icpnp.verdict import INFO, WARN, Check
@@ -98,6 +98,8 @@ class SceneOutcome:
     support_after: float = float("nan")
     chance: float = float("nan")
     n_edges: int = 0
+    n_judged: int = 0
+    """Depth edges the support shares are over (the sharp ones, :func:`sharp`)."""
     levels: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
 
@@ -115,7 +117,8 @@ class SceneOutcome:
                 "and the objects): the result is the objects' alone"
             )
         share = (
-            f"{100 * self.support_after:.0f}% of {self.n_edges} depth edges on an image edge "
+            f"{100 * self.support_after:.0f}% of {self.n_judged} sharp depth edges (of "
+            f"{self.n_edges}) on an image edge "
             f"(chance {100 * self.chance:.0f}%, {100 * self.support_before:.0f}% at the objects' "
             "result)"
         )
@@ -130,6 +133,7 @@ class SceneOutcome:
         return {
             "status": self.status,
             "edges": self.n_edges,
+            "sharp_edges": self.n_judged,
             "frames": {f.stem: len(f.edges) for f in self.frames},
             "support_before": _finite(self.support_before),
             "support_after": _finite(self.support_after),
@@ -191,7 +195,8 @@ def frame_edges(
                 & (uv[:, 1] < camera.height - 1 + m)
             )
         _, ok = e.normals_uv(camera, T_cam_lidar)
-        e = e.subset(inside & ok)
+        narrow = camera.fx * e.gap_rad <= sc.max_gap_px
+        e = e.subset(inside & ok & narrow)
     n_found = len(e)
     if n_found > sc.max_edges_per_frame:
         e = e.subset(np.sort(rng.choice(n_found, sc.max_edges_per_frame, replace=False)))
@@ -223,12 +228,12 @@ def scene_terms(
     scale_px: float,
 ) -> list[SceneEdgeTerm]:
     """One term per frame, orientations taken at T_cam_lidar."""
-    tables = stack_tables(per_frame)
     level = per_frame[0].scale if per_frame else 1
+    orientation = [orientation_bin(f.edges.normals_uv(camera, T_cam_lidar)[0]) for f in frames]
+    tables, lines = stack_lines(per_frame, [{int(b) for b in np.unique(o)} for o in orientation])
     terms = []
     for i, f in enumerate(frames):
-        n_uv, _ = f.edges.normals_uv(camera, T_cam_lidar)
-        table = N_ORIENTATIONS * i + orientation_bin(n_uv)
+        table = N_ORIENTATIONS * i + orientation[i]
         terms.append(
             SceneEdgeTerm(
                 f.edges.points_lidar,
@@ -240,28 +245,53 @@ def scene_terms(
                 _weight(f, camera, cfg),
                 n_nuisances(n_observations),
                 table_scale=level,
+                lines=lines,
             )
         )
     return terms
 
 
+def image_circle(camera: Camera) -> NDArray[np.bool_] | None:
+    """(H, W) the pixels that see the scene, for a lens whose image does not fill the frame (a
+    fisheye's circle: its rim is no scene edge); None when every pixel does."""
+    if camera.distortion_model == "none":
+        return None
+    rays = camera.unproject(camera.pixel_grid())
+    valid = np.isfinite(rays).all(axis=1).reshape(camera.height, camera.width)
+    return None if valid.all() else valid
+
+
+def sharp(terms: list[SceneEdgeTerm], match_px: float) -> list[NDArray[np.bool_]]:
+    """Per term, its sharp depth edges: those whose own error (:func:`_sigma`: the image edge's
+    and the lidar's sampling gap) is within ``match_px``, for which "matched within match_px"
+    is a test at all. A 16-beam lidar's top edges (2 deg between beams: 25 px on a KITTI
+    camera) are not; its left and right edges (0.2 deg between columns) are."""
+    return [t.sigma_px <= match_px for t in terms]
+
+
 def support(
-    terms: list[SceneEdgeTerm], T_cam_lidar: FloatArray, match_px: float, shift_px: float = 0.0
+    terms: list[SceneEdgeTerm],
+    T_cam_lidar: FloatArray,
+    match_px: float,
+    shift_px: float = 0.0,
+    only: list[NDArray[np.bool_]] | None = None,
 ) -> float:
-    """Share of the terms' depth edges within ``match_px`` of an image edge of their orientation
-    at T_cam_lidar; with ``shift_px``, the mean share over eight shifted projections."""
+    """Share of the terms' depth edges (``only`` those, per term) within ``match_px`` of an
+    image edge of their orientation at T_cam_lidar; with ``shift_px``, the mean share over
+    eight shifted projections."""
     hits, total = 0.0, 0
     T = np.asarray(T_cam_lidar, float)
-    for t in terms:
-        uv, valid = t.camera.project(t.points_lidar @ T[:3, :3].T + T[:3, 3])
-        uv, tab = uv[valid], t.table[valid]
-        total += len(t.points_lidar)
+    for k, t in enumerate(terms):
+        keep = np.ones(len(t.points_lidar), bool) if only is None else only[k]
+        uv, valid = t.camera.project(t.points_lidar[keep] @ T[:3, :3].T + T[:3, 3])
+        uv, tab = uv[valid], t.table[keep][valid]
+        total += int(keep.sum())
         if not len(uv):
             continue
         shifts = SHIFTS * shift_px if shift_px > 0 else np.zeros((1, 2))
         for s in shifts:
             d, _ = t.lookup(uv + s, tab)
-            hits += float((d <= match_px).sum()) / len(shifts)
+            hits += float((np.abs(d) <= match_px).sum()) / len(shifts)
     return hits / max(total, 1)
 
 
@@ -312,40 +342,40 @@ def refine_scene(
     problem: JointProblem | None = None
     terms: list[SceneEdgeTerm] = []
     levels: list[dict[str, Any]] = []
-    before = float("nan")
-    valid = None
-    if camera.distortion_model != "none":  # a fisheye's image circle: its rim is no edge
-        rays = camera.unproject(camera.pixel_grid())
-        valid = np.isfinite(rays).all(axis=1).reshape(camera.height, camera.width)
+    valid = image_circle(camera)
     for blur in sc.blur_px:
         k = pyramid_scale(blur)
         per_frame = [image_edges(f.image, blur, valid=valid, scale=k) for f in frames]
         scale = 2.0 * blur + 1.0
         terms = scene_terms(frames, per_frame, camera, T, cfg, len(observations), scale)
-        if not np.isfinite(before):
-            before = support(terms, T0, sc.match_px)
         problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
         lm = levenberg_marquardt(problem, T, robust, sc.iterations, cfg.solver)
         T = lm.T_cam_lidar
         levels.append(
             {"blur_px": blur, "iterations": lm.iterations, "edge_density": _density(per_frame)}
         )
-    # the finest level's tables judge the match (the same ones for the objects' result)
-    before = support(terms, T0, sc.match_px)
-    after = support(terms, T, sc.match_px)
-    chance = support(terms, T, sc.match_px, sc.chance_shift_px)
+    # the finest level's tables judge the match (the same ones for the objects' result), on
+    # the sharp edges (all of them when none is)
+    only: list[NDArray[np.bool_]] | None = sharp(terms, sc.match_px)
+    n_judged = sum(int(o.sum()) for o in only or [])
+    if n_judged < sc.min_matched:
+        only, n_judged = None, n_edges
+    before = support(terms, T0, sc.match_px, only=only)
+    after = support(terms, T, sc.match_px, only=only)
+    chance = support(terms, T, sc.match_px, sc.chance_shift_px, only=only)
     out = SceneOutcome(
         "refined",
         T,
-        problem,
-        frames,
-        before,
-        after,
-        chance,
-        n_edges,
-        levels,
+        problem=problem,
+        frames=frames,
+        support_before=before,
+        support_after=after,
+        chance=chance,
+        n_edges=n_edges,
+        n_judged=n_judged,
+        levels=levels,
     )
-    if after - chance < sc.min_support or (after - chance) * n_edges < sc.min_matched:
+    if after - chance < sc.min_support or (after - chance) * n_judged < sc.min_matched:
         out.status, out.T_cam_lidar, out.problem = "no-match", T0, None
     out.seconds = time.perf_counter() - t0
     return out

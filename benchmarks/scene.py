@@ -1,0 +1,252 @@
+"""The scene stage (issue #13) on the simulator: objects only against objects + scene, same trials.
+
+Every trial simulates a scene (seed = trial number), solves the objects from the scenario's
+initial guess on the simulator's true object points (Table 2's ``default``), then runs the scene
+stage (:func:`icpnp.scene.refine_scene`) from that result. Both results come from the same run,
+so "off" and "on" are the same trials by construction. Cases (``--cases``):
+
+- ``street``: the paper's setup (a Jackal 3-4 m ahead in 2 frames, OS1-32, 640x480 camera, 45
+  deg / 0.5 m initial error per axis) in a street: 8 trees, 6 poles, 4 buildings, 3 parked cars,
+  lane markings and the sun's shadows (:data:`icpnp.simulate.SCENARIOS` 'street');
+- ``spread8``: the same street, 8 frames at 2-6 m;
+- ``car16``: a car 10-25 m ahead over 6 frames, seen by a 16-beam lidar (VLP-16) and a
+  KITTI-sized camera, in the same street;
+- ``bare``: the paper's setup with no structure at all (no trees, no person): the stage must
+  change nothing (within 0.02 deg / 2 mm of the objects' result);
+- ``texture``: the 'street' trials with every image replaced by diagonal stripes over the
+  whole frame plus the targets' own pixels: image edges that are no depth edge; the stage
+  must not move the result.
+
+The images are rendered with each of the simulator's texture models (``--textures``: sines,
+noise, flat); the stage was developed on 'noise', so 'sines' and 'flat' are renderers it was
+not tuned on. "Converged" is within 5 deg and 0.25 m of the truth (Table 2's rule). Times: the
+object solve and the scene stage of each trial, measured in the same process, one after the
+other (their ratio is what the issue bounds: <= 50%).
+
+Usage::
+
+    python benchmarks/scene.py                                   # every case, 20 seeds
+    python benchmarks/scene.py --cases street --seeds 50 --textures noise
+    python benchmarks/scene.py --out bench_out/scene.json
+
+Prints Markdown tables and writes every trial to JSON (bench_out/ is git-ignored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from icpnp.calibrate import solve
+from icpnp.config import CalibrationConfig
+from icpnp.dataset.types import Dataset
+from icpnp.errors import IcpnpError
+from icpnp.geometry import pose_error
+from icpnp.scene import refine_scene
+from icpnp.simulate import named_scenario, simulate
+from icpnp.simulate.truth import truth_observations
+
+CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "street": ("street", {}),
+    "spread8": ("street", {"n_frames": 8, "path": "spread", "depth_range_m": (2.0, 6.0)}),
+    "car16": (
+        "street",
+        {
+            "object": "car",
+            "n_frames": 6,
+            "path": "spread",
+            "depth_range_m": (10.0, 25.0),
+            "lidar": "vlp-16",
+            "camera": "kitti",
+            "lidar_height_m": 1.73,
+            "camera_offset_m": (0.27, -0.06, -0.08),
+            "camera_rpy_deg": (0.0, 0.5, 0.0),
+            "person_behind": False,
+        },
+    ),
+    "bare": ("paper", {"n_trees": 0, "person_behind": False}),
+    "texture": ("street", {}),
+}
+TEXTURES = ("noise", "sines", "flat")
+CONVERGED_DEG, CONVERGED_M = 5.0, 0.25
+TARGETS = {
+    "street": (0.5, 0.03),
+    "spread8": (0.05, 0.005),
+    "car16": (0.2, 0.02),
+}
+"""The issue's median targets (deg, m) of the scene result."""
+
+
+def texture_only(ds: Dataset) -> Dataset:
+    """Every image replaced by stripes over the whole frame, the targets' pixels bright."""
+    frames = []
+    for f in ds.frames:
+        if f.image is None:
+            frames.append(f)
+            continue
+        h, w = f.image.shape[:2]
+        v, u = np.mgrid[0:h, 0:w]
+        stripes = (((u + 0.6 * v) // 9) % 2 * 120 + 60).astype(np.uint8)
+        img = np.repeat(stripes[..., None], 3, axis=2)
+        for m in f.masks.values():
+            img[m] = 230
+        frames.append(dataclasses.replace(f, image=img))
+    return dataclasses.replace(ds, frames=frames)
+
+
+def run_trial(args: tuple[str, str, int]) -> dict[str, Any]:
+    case, texture, seed = args
+    name, overrides = CASES[case]
+    s = simulate(named_scenario(name, texture=texture, **overrides), seed=seed)
+    ds = texture_only(s.dataset) if case == "texture" else s.dataset
+    cfg = CalibrationConfig()
+    obs = truth_observations(s)
+    row: dict[str, Any] = {"case": case, "texture": texture, "seed": seed}
+    t0 = time.perf_counter()
+    try:
+        res = solve(obs, ds.camera, s.T_cam_lidar_init, config=cfg)
+    except IcpnpError as exc:
+        return row | {"error": str(exc)}
+    t1 = time.perf_counter()
+    out = refine_scene(ds, obs, res.T_cam_lidar, cfg, res.mask_dilation_px or 0.0)
+    t2 = time.perf_counter()
+    for key, T in (("off", res.T_cam_lidar), ("on", out.T_cam_lidar)):
+        e = pose_error(T, s.T_cam_lidar_true)
+        row[key] = {
+            "rotation_deg": e.rotation_deg,
+            "translation_m": e.translation_m,
+            "rpy_deg": list(map(float, e.rpy_deg)),
+        }
+    moved = pose_error(out.T_cam_lidar, res.T_cam_lidar)
+    row |= {
+        "status": out.status,
+        "edges": out.n_edges,
+        "support_before": out.support_before,
+        "support_after": out.support_after,
+        "chance": out.chance,
+        "moved_deg": moved.rotation_deg,
+        "moved_m": moved.translation_m,
+        "objects_s": t1 - t0,
+        "scene_s": t2 - t1,
+        "verdict_off": res.verdict,
+    }
+    return row
+
+
+def _stats(rows: list[dict[str, Any]], key: str) -> dict[str, float]:
+    r = np.array([x[key]["rotation_deg"] for x in rows])
+    t = np.array([x[key]["translation_m"] for x in rows])
+    conv = (r <= CONVERGED_DEG) & (t <= CONVERGED_M)
+    return {
+        "converged": float(conv.mean()),
+        "median_deg": float(np.median(r)),
+        "median_cm": float(100 * np.median(t)),
+        "mean_deg": float(r[conv].mean()) if conv.any() else float("inf"),
+        "mean_cm": float(100 * t[conv].mean()) if conv.any() else float("inf"),
+        "max_deg": float(r.max()),
+        "max_cm": float(100 * t.max()),
+        "within_1deg_5cm": float(((r <= 1.0) & (t <= 0.05)).mean()),
+    }
+
+
+def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    keys = sorted(
+        {(r["case"], r["texture"]) for r in rows}, key=lambda k: (list(CASES).index(k[0]), k[1])
+    )
+    for case, texture in keys:
+        rs = [r for r in rows if r["case"] == case and r["texture"] == texture and "off" in r]
+        if not rs:
+            continue
+        statuses = {s: sum(r["status"] == s for r in rs) for s in sorted({r["status"] for r in rs})}
+        ratio = np.array([r["scene_s"] / r["objects_s"] for r in rs])
+        out.append(
+            {
+                "case": case,
+                "texture": texture,
+                "trials": len(rs),
+                "failed": sum(
+                    "error" in r for r in rows if r["case"] == case and r["texture"] == texture
+                ),
+                "off": _stats(rs, "off"),
+                "on": _stats(rs, "on"),
+                "status": statuses,
+                "max_moved_deg": float(max(r["moved_deg"] for r in rs)),
+                "max_moved_mm": float(1000 * max(r["moved_m"] for r in rs)),
+                "objects_s_median": float(np.median([r["objects_s"] for r in rs])),
+                "scene_s_median": float(np.median([r["scene_s"] for r in rs])),
+                "scene_over_objects_median": float(np.median(ratio)),
+            }
+        )
+    return out
+
+
+def markdown(summary: list[dict[str, Any]]) -> str:
+    lines = [
+        "| case | texture | trials | scene | converged | median | mean (converged) | max "
+        "| within 1° / 5 cm | scene stage did | moved at most |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in summary:
+        did = ", ".join(f"{k} {v}" for k, v in s["status"].items())
+        for key in ("off", "on"):
+            st = s[key]
+            lines.append(
+                f"| {s['case']} | {s['texture']} | {s['trials']} | {key} | "
+                f"{100 * st['converged']:.0f}% "
+                f"| {st['median_deg']:.2f}° / {st['median_cm']:.2f} cm "
+                f"| {st['mean_deg']:.2f}° / {st['mean_cm']:.2f} cm "
+                f"| {st['max_deg']:.2f}° / {st['max_cm']:.1f} cm "
+                f"| {100 * st['within_1deg_5cm']:.0f}% | "
+                + (f"{did} |" if key == "on" else " |")
+                + (
+                    f" {s['max_moved_deg']:.3f}° / {s['max_moved_mm']:.1f} mm |"
+                    if key == "on"
+                    else " |"
+                )
+            )
+    lines += [
+        "",
+        "| case | texture | object solve (median) | scene stage (median) "
+        "| stage / solve (median) |",
+        "|---|---|---|---|---|",
+    ]
+    for s in summary:
+        lines.append(
+            f"| {s['case']} | {s['texture']} | {s['objects_s_median']:.2f} s "
+            f"| {s['scene_s_median']:.2f} s | {100 * s['scene_over_objects_median']:.0f}% |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--textures", nargs="*", default=list(TEXTURES), choices=list(TEXTURES))
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--jobs", type=int, default=1, help="processes (timings want 1)")
+    ap.add_argument("--out", type=Path, default=Path("bench_out/scene.json"))
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    jobs = [(c, t, s) for c in args.cases for t in args.textures for s in range(args.seeds)]
+    if args.jobs > 1:
+        with mp.Pool(args.jobs) as pool:
+            rows = pool.map(run_trial, jobs)
+    else:
+        rows = [run_trial(j) for j in jobs]
+    summary = summarize(rows)
+    print(markdown(summary))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"summary": summary, "trials": rows}, indent=1))
+    print(f"\n{time.perf_counter() - t0:.0f} s; trials in {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -153,3 +153,17 @@ def test_set_values_in_exponent_notation_are_numbers(tmp_path):
     assert r.exit_code == 0, r.output
     r = _run("simulate", "paper", tmp_path / "t", "--set", "mask_noise_px=[1")
     assert r.exit_code == 2 and "cannot parse" in r.output
+
+
+def test_scene_flag(simulated, tmp_path):
+    """--scene: a misspelt choice and 'on' without images stop with exit 2 and one line, and
+    write nothing; 'off' runs the objects alone."""
+    root, s = simulated  # no images
+    r = _run("calibrate", root / "data", "--scene", "sometimes", "--out", tmp_path / "o")
+    assert r.exit_code == 2 and "--scene" in r.output and len(r.output.strip().splitlines()) == 1
+    r = _run("calibrate", root / "data", "--scene", "on", "--out", tmp_path / "o")
+    assert r.exit_code == 2 and "no frame has an image" in r.output
+    assert not (tmp_path / "o" / "extrinsic.yaml").exists()
+    r = _run("calibrate", root / "data", "--scene", "off", "--out", tmp_path / "o", "--no-report")
+    assert r.exit_code in (0, 1), r.output
+    assert yaml.safe_load((tmp_path / "o" / "config.yaml").read_text())["scene"]["mode"] == "off"

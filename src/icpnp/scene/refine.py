@@ -227,28 +227,31 @@ def scene_terms(
     n_observations: int,
     scale_px: float,
 ) -> list[SceneEdgeTerm]:
-    """One term per frame, orientations taken at T_cam_lidar."""
+    """The scene rows of every frame, orientations taken at T_cam_lidar: one term (each
+    point looks up its own frame's tables), so that a solver's evaluation costs one call
+    however many frames there are (empty: no frame)."""
+    if not frames:
+        return []
     level = per_frame[0].scale if per_frame else 1
     orientation = [orientation_bin(f.edges.normals_uv(camera, T_cam_lidar)[0]) for f in frames]
     tables, lines = stack_lines(per_frame, [{int(b) for b in np.unique(o)} for o in orientation])
-    terms = []
-    for i, f in enumerate(frames):
-        table = N_ORIENTATIONS * i + orientation[i]
-        terms.append(
-            SceneEdgeTerm(
-                f.edges.points_lidar,
-                table,
-                tables,
-                camera,
-                _sigma(f, camera, cfg),
-                scale_px,
-                _weight(f, camera, cfg),
-                n_nuisances(n_observations),
-                table_scale=level,
-                lines=lines,
-            )
+    table = np.concatenate([N_ORIENTATIONS * i + o for i, o in enumerate(orientation)])
+    frame_index = np.concatenate([np.full(len(f.edges), i, np.int64) for i, f in enumerate(frames)])
+    return [
+        SceneEdgeTerm(
+            np.concatenate([f.edges.points_lidar for f in frames]),
+            table,
+            tables,
+            camera,
+            np.concatenate([_sigma(f, camera, cfg) for f in frames]),
+            scale_px,
+            np.concatenate([_weight(f, camera, cfg) for f in frames]),
+            n_nuisances(n_observations),
+            frame_index=frame_index,
+            table_scale=level,
+            lines=lines,
         )
-    return terms
+    ]
 
 
 def image_circle(camera: Camera) -> NDArray[np.bool_] | None:

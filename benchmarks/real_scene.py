@@ -106,8 +106,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args()
     cfg = CalibrationConfig()
-    print("| set | start | objects | scene stage | status | sharp edges matched (chance) |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| set | start | objects | scene stage | status | sharp edges matched (chance) "
+        "| joint answer (used or not) | its move from the objects' |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     floors = []
     for name in args.sets:
         ds, _ = real_sets.load(name)
@@ -129,16 +132,18 @@ def main() -> None:
             try:
                 res = solve(obs, ds.camera, T0, config=cfg, start="given")
             except IcpnpError as exc:
-                print(f"| {name} | {label} | failed: {exc} | | | |")
+                print(f"| {name} | {label} | failed: {exc} | | | | | |")
                 continue
             t1 = time.perf_counter()
             out = refine_scene(ds, obs, res.T_cam_lidar, cfg, res.mask_dilation_px or 0.0)
             t2 = time.perf_counter()
+            joint = out.T_joint if out.T_joint is not None else out.T_cam_lidar
             print(
                 f"| {name} | {label} | {err(res.T_cam_lidar, T_ref)} "
                 f"| {err(out.T_cam_lidar, T_ref)} | {out.status} "
                 f"| {100 * out.support_after:.0f}% of {out.n_judged} "
-                f"({100 * out.chance:.0f}%) |",
+                f"({100 * out.chance:.0f}%) "
+                f"| {err(joint, T_ref)} | {err(joint, res.T_cam_lidar)} |",
                 flush=True,
             )
             _ = (t1 - t0, t2 - t1)

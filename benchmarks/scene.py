@@ -25,9 +25,11 @@ other (their ratio is what the issue bounds: <= 50%).
 
 Usage::
 
-    python benchmarks/scene.py                                   # every case, 20 seeds
+    python benchmarks/scene.py --cases street spread8 car16 --seeds 20 --jobs 2   # README
+    python benchmarks/scene.py --cases bare texture --textures noise --seeds 20 --jobs 2 \
+        --out bench_out/scene_guards.json                                       # README
     python benchmarks/scene.py --cases street --seeds 50 --textures noise
-    python benchmarks/scene.py --out bench_out/scene.json
+    python benchmarks/scene.py --picture docs/scene_edges.png                  # README
 
 Prints Markdown tables and writes every trial to JSON (bench_out/ is git-ignored).
 """
@@ -107,8 +109,11 @@ def run_trial(args: tuple[str, str, int]) -> dict[str, Any]:
     s = simulate(named_scenario(name, texture=texture, **overrides), seed=seed)
     ds = texture_only(s.dataset) if case == "texture" else s.dataset
     cfg = CalibrationConfig()
-    obs = truth_observations(s)
     row: dict[str, Any] = {"case": case, "texture": texture, "seed": seed}
+    try:
+        obs = truth_observations(s)
+    except IcpnpError as exc:  # the scene hides a target in a frame: no trial
+        return row | {"skipped": str(exc)}
     t0 = time.perf_counter()
     try:
         res = solve(obs, ds.camera, s.T_cam_lidar_init, config=cfg)
@@ -161,7 +166,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     keys = sorted(
         {(r["case"], r["texture"]) for r in rows}, key=lambda k: (list(CASES).index(k[0]), k[1])
     )
-    for case, texture in keys:
+    for key in keys:
+        case, texture = key
         rs = [r for r in rows if r["case"] == case and r["texture"] == texture and "off" in r]
         if not rs:
             continue
@@ -172,9 +178,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "case": case,
                 "texture": texture,
                 "trials": len(rs),
-                "failed": sum(
-                    "error" in r for r in rows if r["case"] == case and r["texture"] == texture
-                ),
+                "failed": sum("error" in r for r in rows if (r["case"], r["texture"]) == key),
+                "skipped": sum("skipped" in r for r in rows if (r["case"], r["texture"]) == key),
                 "off": _stats(rs, "off"),
                 "on": _stats(rs, "on"),
                 "status": statuses,
@@ -199,7 +204,10 @@ def markdown(summary: list[dict[str, Any]]) -> str:
         for key in ("off", "on"):
             st = s[key]
             lines.append(
-                f"| {s['case']} | {s['texture']} | {s['trials']} | {key} | "
+                f"| {s['case']} | {s['texture']} | {s['trials']}"
+                + (f" ({s['skipped']} skipped)" if s["skipped"] else "")
+                + (f" ({s['failed']} failed)" if s["failed"] else "")
+                + f" | {key} | "
                 f"{100 * st['converged']:.0f}% "
                 f"| {st['median_deg']:.2f}° / {st['median_cm']:.2f} cm "
                 f"| {st['mean_deg']:.2f}° / {st['mean_cm']:.2f} cm "
@@ -226,6 +234,30 @@ def markdown(summary: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def picture(out: Path, seed: int = 3) -> None:
+    """The README's picture: ``icpnp calibrate`` on the 'street' scenario (noise texture), the
+    report's scene pictures of its first frame, objects only above, with the scene below."""
+    import cv2
+
+    from icpnp.calibrate import calibrate
+    from icpnp.report.scene import scene_pictures
+
+    s = simulate(named_scenario("street", texture="noise"), seed=seed)
+    res = calibrate(s.dataset, s.T_cam_lidar_init)
+    sp = scene_pictures(s.dataset, s.dataset.frames[0], res)
+    if sp is None:
+        raise SystemExit(f"the scene stage did not run ({res.scene.get('status')})")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), np.vstack([sp.before, sp.after]))
+    e0 = pose_error(np.asarray(res.scene["objects_only"]["T_cam_lidar"]), s.T_cam_lidar_true)
+    e1 = pose_error(res.T_cam_lidar, s.T_cam_lidar_true)
+    print(
+        f"{out}: objects only {e0.rotation_deg:.2f} deg / {100 * e0.translation_m:.1f} cm, "
+        f"with the scene {e1.rotation_deg:.2f} deg / {100 * e1.translation_m:.1f} cm "
+        f"({res.verdict})"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
@@ -233,7 +265,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=1, help="processes (timings want 1)")
     ap.add_argument("--out", type=Path, default=Path("bench_out/scene.json"))
+    ap.add_argument("--picture", type=Path, help="only write the README's picture here")
     args = ap.parse_args()
+    if args.picture:
+        picture(args.picture)
+        return
     t0 = time.perf_counter()
     jobs = [(c, t, s) for c in args.cases for t in args.textures for s in range(args.seeds)]
     if args.jobs > 1:

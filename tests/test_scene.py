@@ -287,6 +287,9 @@ def test_calibrate_runs_the_scene_stage_and_checks_its_agreement():
     assert "objects_only" in res.scene and "scene" in res.timings_s
     names = {c.code for c in res.checks}
     assert {"scene", "scene-agreement"} <= names
+    # the objects' one-distance ambiguity is what the scene resolves: no longer a warning
+    (one,) = [c for c in res.checks if c.code == "one-depth"]
+    assert one.level == INFO and "scene stage's edges resolve it" in one.message
     assert res.to_dict()["scene"]["status"] == "refined"
     # the joint covariance is tighter than the objects' alone on the ambiguous axes
     so = np.r_[res.scene["objects_only"]["sigma_rpy_deg"]]

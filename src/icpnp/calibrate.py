@@ -54,7 +54,7 @@ from icpnp.residuals import Problem, SilhouetteModel
 from icpnp.residuals.scene import JointProblem, SceneEdgeTerm
 from icpnp.result import CalibrationResult
 from icpnp.silhouette import ScanGeometry
-from icpnp.verdict import INFO, Check
+from icpnp.verdict import INFO, WARN, Check
 
 if TYPE_CHECKING:
     from icpnp.objects import Extraction
@@ -239,10 +239,22 @@ def _scene_stage(
     )
     judged.start = result.start
     kept = [c for c in result.checks if c.code.startswith("bootstrap")]
-    judged.checks = [*judged.checks, *kept, note]
+    judged.checks = [_resolved(c) for c in judged.checks] + [*kept, note]
     judged.checks += agreement(result, judged, cfg.scene.agreement_sigma)
     judged.scene = summary
     return judged
+
+
+SCENE_RESOLVES = ("one-depth", "one-region")
+"""Data checks about the objects' own ambiguity (one distance, one part of the image), which the
+scene's edges at many distances and all over the image resolve: INFO once the scene stage has
+refined (the joint covariance, the uncertainty checks and ``scene-agreement`` still judge it)."""
+
+
+def _resolved(c: Check) -> Check:
+    if c.code in SCENE_RESOLVES and c.level == WARN:
+        return Check(c.code, INFO, f"{c.message} (the scene stage's edges resolve it)")
+    return c
 
 
 def _prepare(

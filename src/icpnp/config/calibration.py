@@ -509,14 +509,14 @@ class SceneConfig(Section):
     """The chance level of matching: the share matched with every projection shifted this much
     (eight directions), which is what edges that are not the depth edges give."""
     min_support: Annotated[float, FRACTION] = 0.12
-    """The stage's result is used only when at least this share of its depth edges more than
-    chance is matched ..."""
+    """The stage's result is used only when at least this share of its sharp depth edges (own
+    error within ``match_px``) more than chance is matched ..."""
     min_matched: Count = 40
     """... and at least this many depth edges more than chance are matched; otherwise the
     image's edges do not show the scan's depth edges, and the result is the objects' alone."""
     agreement_sigma: PosFloat = 3.0
     """The scene and object-only results disagree (WARN) when they differ by more than this
-    many of the object-only result's sigmas on some axis."""
+    many of their combined sigmas on some axis."""
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ continued off the image), one per (frame, orientation).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -82,13 +83,17 @@ class ImageEdges:
         rank = np.cumsum(self.edges.ravel(), dtype=np.int64) - 1 if nearest else None
         for k in range(N_ORIENTATIONS):
             if bins is not None and k not in bins:
-                none = np.full((2, 2), -1, np.int32) if nearest else None
+                none: NDArray[np.int32] | None = np.full((2, 2), -1, np.int32) if nearest else None
                 out.append((np.full((2, 2), MAX_DISTANCE_PX, np.float32), none))
                 continue
             near = (k - 1) % N_ORIENTATIONS, k, (k + 1) % N_ORIENTATIONS
             on = np.isin(self.bins, near)
             if not on.any():
-                none = np.full(self.edges.shape, -1, np.int32) if nearest else None
+                none = (
+                    np.full(self.edges.shape, -1, dtype=np.int32).reshape(self.edges.shape)
+                    if nearest
+                    else None
+                )
                 out.append((np.full(self.edges.shape, MAX_DISTANCE_PX, np.float32), none))
                 continue
             off = (~on).astype(np.uint8)
@@ -156,7 +161,7 @@ def image_edges(
 
 
 def _subpixel(
-    edges: NDArray[np.bool_], gx: NDArray[np.float32], gy: NDArray[np.float32], mag: FloatArray
+    edges: NDArray[np.bool_], gx: NDArray[Any], gy: NDArray[Any], mag: NDArray[Any]
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """Each edge pixel's place on its edge: the vertex of the parabola through the gradient
     magnitude one pixel either side along the gradient (within half a pixel). A sharp step

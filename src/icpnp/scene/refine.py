@@ -102,6 +102,9 @@ class SceneOutcome:
     """Depth edges the support shares are over (the sharp ones, :func:`sharp`)."""
     levels: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    T_joint: FloatArray | None = None
+    """The joint solve's answer, also when it was not used (``no-match``): how far the scene
+    would have pulled."""
 
     @property
     def refined(self) -> bool:
@@ -377,6 +380,7 @@ def refine_scene(
         n_edges=n_edges,
         n_judged=n_judged,
         levels=levels,
+        T_joint=T,
     )
     if after - chance < sc.min_support or (after - chance) * n_judged < sc.min_matched:
         out.status, out.T_cam_lidar, out.problem = "no-match", T0, None

@@ -30,6 +30,8 @@ Usage::
         --out bench_out/scene_guards.json                                       # README
     python benchmarks/scene.py --cases street --seeds 50 --textures noise
     python benchmarks/scene.py --picture docs/scene_edges.png                  # README
+    python benchmarks/scene.py --cases spread8 car16 --textures noise --jobs 2 \
+        --set scene.max_gap_px=100 --out bench_out/scene_allgaps.json            # ablation
 
 Prints Markdown tables and writes every trial to JSON (bench_out/ is git-ignored).
 """
@@ -47,7 +49,8 @@ from typing import Any
 import numpy as np
 
 from icpnp.calibrate import solve
-from icpnp.config import CalibrationConfig
+from icpnp.cli._common import parse_sets
+from icpnp.config import CalibrationConfig, override
 from icpnp.dataset.types import Dataset
 from icpnp.errors import IcpnpError
 from icpnp.geometry import pose_error
@@ -103,12 +106,12 @@ def texture_only(ds: Dataset) -> Dataset:
     return dataclasses.replace(ds, frames=frames)
 
 
-def run_trial(args: tuple[str, str, int]) -> dict[str, Any]:
-    case, texture, seed = args
+def run_trial(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+    case, texture, seed, settings = args
     name, overrides = CASES[case]
     s = simulate(named_scenario(name, texture=texture, **overrides), seed=seed)
     ds = texture_only(s.dataset) if case == "texture" else s.dataset
-    cfg = CalibrationConfig()
+    cfg = override(CalibrationConfig(), settings)
     row: dict[str, Any] = {"case": case, "texture": texture, "seed": seed}
     try:
         obs = truth_observations(s)
@@ -266,12 +269,23 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="processes (timings want 1)")
     ap.add_argument("--out", type=Path, default=Path("bench_out/scene.json"))
     ap.add_argument("--picture", type=Path, help="only write the README's picture here")
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a configuration value for every trial, e.g. scene.max_gap_px=100 (ablations)",
+    )
     args = ap.parse_args()
     if args.picture:
         picture(args.picture)
         return
     t0 = time.perf_counter()
-    jobs = [(c, t, s) for c in args.cases for t in args.textures for s in range(args.seeds)]
+    settings = parse_sets(args.sets)
+    jobs = [
+        (c, t, s, settings) for c in args.cases for t in args.textures for s in range(args.seeds)
+    ]
     if args.jobs > 1:
         with mp.Pool(args.jobs) as pool:
             rows = pool.map(run_trial, jobs)

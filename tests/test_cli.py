@@ -158,7 +158,7 @@ def test_set_values_in_exponent_notation_are_numbers(tmp_path):
 def test_scene_flag(simulated, tmp_path):
     """--scene: a misspelt choice and 'on' without images stop with exit 2 and one line, and
     write nothing; 'off' runs the objects alone."""
-    root, s = simulated  # no images
+    root, _ = simulated  # no images
     r = _run("calibrate", root / "data", "--scene", "sometimes", "--out", tmp_path / "o")
     assert r.exit_code == 2 and "--scene" in r.output and len(r.output.strip().splitlines()) == 1
     r = _run("calibrate", root / "data", "--scene", "on", "--out", tmp_path / "o")

@@ -492,6 +492,9 @@ class SceneConfig(Section):
     from the camera's place a rounded or boxy top lies lower still (parallax). A 32-beam
     lidar's top and bottom edges (1.5 deg: 16 px) are left out, its left and right ones (0.35
     deg: 4 px) kept."""
+    wide_gap_min_range_m: PosFloat = 1e9
+    """... except from this range on (default: never), where the camera's view of an outline
+    differs less from the lidar's (README, "Scene refinement": no gain measured at 10 m)."""
     max_edges_per_frame: Count = 1500
     """Depth-edge points used per frame at most (a random, seeded subsample)."""
     min_jump_m: PosFloat = 0.5

@@ -198,7 +198,7 @@ def frame_edges(
                 & (uv[:, 1] < camera.height - 1 + m)
             )
         _, ok = e.normals_uv(camera, T_cam_lidar)
-        narrow = camera.fx * e.gap_rad <= sc.max_gap_px
+        narrow = (camera.fx * e.gap_rad <= sc.max_gap_px) | (e.range_m >= sc.wide_gap_min_range_m)
         e = e.subset(inside & ok & narrow)
     n_found = len(e)
     if n_found > sc.max_edges_per_frame:

@@ -332,3 +332,20 @@ def test_scene_config_reads_tuples_and_rejects_bad_values():
         load_section(SceneConfig, {"blur_px": ["a"]}, "scene")
     with pytest.raises(ConfigError, match="mode"):
         load_section(SceneConfig, {"mode": "sometimes"}, "scene")
+
+
+def test_subsampled_edges_keep_their_outlines_weight():
+    """An outline counts the same whether a frame's edges were subsampled or not."""
+    from icpnp.scene.refine import _weight, frame_edges
+
+    cfg = CalibrationConfig()
+    s = sim("street", 4, images=True, texture="noise")
+    f = s.dataset.frames[0]
+    full = frame_edges(f, s.dataset.camera, s.T_cam_lidar_true, cfg, [])
+    assert full is not None and full.n_found == len(full.edges) > 100
+    few = override(cfg, {"scene": {"max_edges_per_frame": len(full.edges) // 4}})
+    part = frame_edges(f, s.dataset.camera, s.T_cam_lidar_true, few, [])
+    assert part is not None and len(part.edges) == len(full.edges) // 4
+    w_full = _weight(full, s.dataset.camera, cfg).sum()
+    w_part = _weight(part, s.dataset.camera, cfg).sum()
+    assert abs(w_part / w_full - 1.0) < 0.15

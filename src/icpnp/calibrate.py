@@ -222,7 +222,7 @@ def _scene_stage(
         return result
     trace = MethodTrace(
         outcome.T_cam_lidar,
-        converged=True,
+        converged=outcome.converged,
         iterations=sum(int(lv["iterations"]) for lv in outcome.levels),
         history=result.history,
         mask_dilation_px=result.mask_dilation_px,

@@ -478,7 +478,8 @@ class SceneConfig(Section):
     """Coarse to fine: the image is blurred by each of these (Gaussian sigma, pixels) before its
     edges are found, and each level is solved from the last one's answer."""
     iterations: Count = 12
-    """LM iterations per level."""
+    """LM iterations per level (twice as many at the finest, whose convergence the verdict
+    judges)."""
     sigma_px: PosFloat = 1.0
     """An image edge's location error, pixels (the lidar's own sampling error, a third of a
     column's width, is added to it)."""

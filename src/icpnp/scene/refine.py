@@ -73,6 +73,8 @@ class FrameEdges:
     """Depth edges found before the subsample."""
     spacing_px: float
     """The image distance between neighbouring edge points of one outline (one column)."""
+    n_wide: int = 0
+    """Depth edges in view left out for a sampling gap wider than ``scene.max_gap_px``."""
 
 
 @dataclass
@@ -98,10 +100,14 @@ class SceneOutcome:
     support_after: float = float("nan")
     chance: float = float("nan")
     n_edges: int = 0
+    n_wide: int = 0
+    """Depth edges left out for their wide sampling gaps (``scene.max_gap_px``)."""
     n_judged: int = 0
     """Depth edges the support shares are over (the sharp ones, :func:`sharp`)."""
     levels: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    converged: bool = True
+    """The finest level's LM converged (else the joint result is judged not converged)."""
     T_joint: FloatArray | None = None
     """The joint solve's answer, also when it was not used (``no-match``): how far the scene
     would have pulled."""
@@ -115,9 +121,14 @@ class SceneOutcome:
         if self.status == "no-images":
             return "scene stage: no frame has an image (objects only)"
         if self.status == "no-structure":
+            wide = (
+                f"; {self.n_wide} more left out for sampling gaps wider than scene.max_gap_px"
+                if self.n_wide
+                else ""
+            )
             return (
                 f"scene stage: nothing to work with ({self.n_edges} depth edges off the ground "
-                "and the objects): the result is the objects' alone"
+                f"and the objects{wide}): the result is the objects' alone"
             )
         share = (
             f"{100 * self.support_after:.0f}% of {self.n_judged} sharp depth edges (of "
@@ -136,6 +147,8 @@ class SceneOutcome:
         return {
             "status": self.status,
             "edges": self.n_edges,
+            "wide_gap_edges_left_out": self.n_wide,
+            "converged": self.converged,
             "sharp_edges": self.n_judged,
             "frames": {f.stem: len(f.edges) for f in self.frames},
             "support_before": _finite(self.support_before),
@@ -185,6 +198,7 @@ def frame_edges(
     e = depth_edges(
         pts, geometry, use, frame.cloud.field("ring"), sc.min_jump_m, sc.min_jump_ratio, fg
     )
+    n_wide = 0
     if len(e):
         R, t = T_cam_lidar[:3, :3], T_cam_lidar[:3, 3]
         uv, valid = camera.project(e.points_lidar @ R.T + t)
@@ -199,20 +213,22 @@ def frame_edges(
             )
         _, ok = e.normals_uv(camera, T_cam_lidar)
         narrow = (camera.fx * e.gap_rad <= sc.max_gap_px) | (e.range_m >= sc.wide_gap_min_range_m)
+        n_wide = int((inside & ok & ~narrow).sum())
         e = e.subset(inside & ok & narrow)
     n_found = len(e)
     if n_found > sc.max_edges_per_frame:
         e = e.subset(np.sort(rng.choice(n_found, sc.max_edges_per_frame, replace=False)))
     spacing = float(camera.fx * geometry.azimuth_step_rad)
-    return FrameEdges(frame.stem, e, frame.image, n_found, spacing)
+    return FrameEdges(frame.stem, e, frame.image, n_found, spacing, n_wide)
 
 
 def _weight(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
     """Independent measurements per edge point: its spacing to the next sample of its outline
-    (thinned by the subsample) over the correlation length."""
+    over the correlation length (at most one), times the edge points it stands for when the
+    frame's edges were subsampled (so that an outline counts the same either way)."""
     thin = f.n_found / max(len(f.edges), 1)
-    along_px = camera.fx * f.edges.along_rad * np.sqrt(thin)
-    return np.minimum(1.0, along_px / cfg.scene.correlation_px)
+    along_px = camera.fx * f.edges.along_rad
+    return thin * np.minimum(1.0, along_px / cfg.scene.correlation_px)
 
 
 def _sigma(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
@@ -337,10 +353,16 @@ def refine_scene(
     if not any_image:
         return SceneOutcome("no-images", T0, seconds=time.perf_counter() - t0)
     n_edges = sum(len(f.edges) for f in frames)
+    n_wide = sum(f.n_wide for f in frames)
     sc = cfg.scene
     if n_edges < sc.min_matched:
         return SceneOutcome(
-            "no-structure", T0, frames=frames, n_edges=n_edges, seconds=time.perf_counter() - t0
+            "no-structure",
+            T0,
+            frames=frames,
+            n_edges=n_edges,
+            n_wide=n_wide,
+            seconds=time.perf_counter() - t0,
         )
     model = SilhouetteModel(observations, camera, cfg.objective)
     robust = fine_kernel(cfg.objective)
@@ -348,6 +370,7 @@ def refine_scene(
     problem: JointProblem | None = None
     terms: list[SceneEdgeTerm] = []
     levels: list[dict[str, Any]] = []
+    converged = True
     valid = image_circle(camera)
     for blur in sc.blur_px:
         k = pyramid_scale(blur)
@@ -355,10 +378,20 @@ def refine_scene(
         scale = 2.0 * blur + 1.0
         terms = scene_terms(frames, per_frame, camera, T, cfg, len(observations), scale)
         problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
-        lm = levenberg_marquardt(problem, T, robust, sc.iterations, cfg.solver)
+        # the finest level may take twice as many: its convergence is the result's
+        finest = blur == sc.blur_px[-1]
+        lm = levenberg_marquardt(
+            problem, T, robust, sc.iterations * (2 if finest else 1), cfg.solver
+        )
         T = lm.T_cam_lidar
+        converged = bool(lm.converged)
         levels.append(
-            {"blur_px": blur, "iterations": lm.iterations, "edge_density": _density(per_frame)}
+            {
+                "blur_px": blur,
+                "iterations": lm.iterations,
+                "converged": converged,
+                "edge_density": _density(per_frame),
+            }
         )
     # the finest level's tables judge the match (the same ones for the objects' result), on
     # the sharp edges (all of them when none is)
@@ -378,8 +411,10 @@ def refine_scene(
         support_after=after,
         chance=chance,
         n_edges=n_edges,
+        n_wide=n_wide,
         n_judged=n_judged,
         levels=levels,
+        converged=converged,
         T_joint=T,
     )
     if after - chance < sc.min_support or (after - chance) * n_judged < sc.min_matched:

@@ -39,7 +39,6 @@ Prints Markdown tables and writes every trial to JSON (bench_out/ is git-ignored
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import multiprocessing as mp
 import time
@@ -51,12 +50,11 @@ import numpy as np
 from icpnp.calibrate import solve
 from icpnp.cli._common import parse_sets
 from icpnp.config import CalibrationConfig, override
-from icpnp.dataset.types import Dataset
 from icpnp.errors import IcpnpError
 from icpnp.geometry import pose_error
 from icpnp.scene import refine_scene
 from icpnp.simulate import named_scenario, simulate
-from icpnp.simulate.truth import truth_observations
+from icpnp.simulate.truth import texture_only, truth_observations
 
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "street": ("street", {}),
@@ -87,23 +85,6 @@ TARGETS = {
     "car16": (0.2, 0.02),
 }
 """The issue's median targets (deg, m) of the scene result."""
-
-
-def texture_only(ds: Dataset) -> Dataset:
-    """Every image replaced by stripes over the whole frame, the targets' pixels bright."""
-    frames = []
-    for f in ds.frames:
-        if f.image is None:
-            frames.append(f)
-            continue
-        h, w = f.image.shape[:2]
-        v, u = np.mgrid[0:h, 0:w]
-        stripes = (((u + 0.6 * v) // 9) % 2 * 120 + 60).astype(np.uint8)
-        img = np.repeat(stripes[..., None], 3, axis=2)
-        for m in f.masks.values():
-            img[m] = 230
-        frames.append(dataclasses.replace(f, image=img))
-    return dataclasses.replace(ds, frames=frames)
 
 
 def run_trial(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:

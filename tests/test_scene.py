@@ -28,6 +28,7 @@ from icpnp.scene.image import (
     stack_tables,
 )
 from icpnp.silhouette import ScanGeometry
+from icpnp.simulate.truth import texture_only
 from icpnp.verdict import INFO, WARN
 
 STEP_RAD = np.radians(0.2)
@@ -246,16 +247,7 @@ def test_texture_only_edges_do_not_move_the_result():
     cfg = CalibrationConfig()
     s = sim("street", 4, images=True, texture="noise")
     obs, res = _objects_result(s, cfg)
-    frames = []
-    for f in s.dataset.frames:
-        h, w = f.image.shape[:2]
-        v, u = np.mgrid[0:h, 0:w]
-        stripes = (((u + 0.6 * v) // 9) % 2 * 120 + 60).astype(np.uint8)
-        img = np.repeat(stripes[..., None], 3, axis=2)
-        for m in f.masks.values():
-            img[m] = 230
-        frames.append(dataclasses.replace(f, image=img))
-    ds = dataclasses.replace(s.dataset, frames=frames)
+    ds = texture_only(s.dataset)
     out = refine_scene(ds, obs, res.T_cam_lidar, cfg, res.mask_dilation_px or 0.0)
     assert out.status == "no-match", out.message()
     assert np.array_equal(out.T_cam_lidar, res.T_cam_lidar)

@@ -3,10 +3,13 @@ extraction against the truth."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.config import CalibrationConfig
+from icpnp.dataset.types import Dataset
 from icpnp.observations import BoxSides, Observation, make_observation
 from icpnp.silhouette import ScanGeometry
 from icpnp.simulate.scenario import Simulation
@@ -117,3 +120,22 @@ def mean_precision_recall(pr: dict[tuple[str, str], tuple[float, float]]) -> tup
     p = [v[0] for v in pr.values() if np.isfinite(v[0])]
     r = [v[1] for v in pr.values()]
     return (float(np.mean(p)) if p else float("nan")), float(np.mean(r))
+
+
+def texture_only(dataset: Dataset) -> Dataset:
+    """The dataset with every image replaced by diagonal stripes over the whole frame and the
+    masked targets' pixels bright: image edges that are no depth edge of the scan (the scene
+    stage's hardest distractor; its result must not move)."""
+    frames = []
+    for f in dataset.frames:
+        if f.image is None:
+            frames.append(f)
+            continue
+        h, w = f.image.shape[:2]
+        v, u = np.mgrid[0:h, 0:w]
+        stripes = (((u + 0.6 * v) // 9) % 2 * 120 + 60).astype(np.uint8)
+        img = np.repeat(stripes[..., None], 3, axis=2)
+        for m in f.masks.values():
+            img[m] = 230
+        frames.append(dataclasses.replace(f, image=img))
+    return dataclasses.replace(dataset, frames=frames)

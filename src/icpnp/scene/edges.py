@@ -176,16 +176,19 @@ def depth_edges(
         near = np.minimum(r[a], r[b])
         return np.abs(r[a] - r[b]) >= np.maximum(min_jump_m, min_jump_ratio * near)
 
+    def steps(a: NDArray[np.int64], b: NDArray[np.int64], vertical: bool) -> None:
+        """Emit the near side of each jump between neighbouring cells a and b."""
+        j = jump(a, b)
+        a, b = a[j], b[j]
+        near = np.where(r[a] < r[b], a, b)
+        far = np.where(r[a] < r[b], b, a)
+        keep = fg[near]
+        emit(near[keep], p[far[keep]] / r[far[keep], None], vertical, False)
+
     # sideways: the next column of the same beam
     nb = at(rb, rc + 1)
     has = nb >= 0
-    a, b = rep[has], nb[has]
-    j = jump(a, b)
-    a, b = a[j], b[j]
-    near = np.where(r[a] < r[b], a, b)
-    far = np.where(r[a] < r[b], b, a)
-    keep = fg[near]
-    emit(near[keep], p[far[keep]] / r[far[keep], None], False, False)
+    steps(rep[has], nb[has], False)
     # sideways misses: MISS_COLUMNS empty columns beside a return
     for side in (1, -1):
         empty = np.ones(len(rep), bool)
@@ -203,13 +206,7 @@ def depth_edges(
         miss_here = up < 0
         up = np.where(miss_here, at(rb + 1, rc + dc), up)
     has = (up >= 0) & (rb + 1 < n_beam)
-    a, b = rep[has], up[has]
-    j = jump(a, b)
-    a, b = a[j], b[j]
-    near = np.where(r[a] < r[b], a, b)
-    far = np.where(r[a] < r[b], b, a)
-    keep = fg[near]
-    emit(near[keep], p[far[keep]] / r[far[keep], None], True, False)
+    steps(rep[has], up[has], True)
     # upwards misses (sky): MISS_BEAMS beams above without a return in the column or beside it
     top = (rb + MISS_BEAMS < n_beam) & fg[rep]
     for k in range(1, MISS_BEAMS + 1):

@@ -39,7 +39,7 @@ from icpnp.methods.lm import fine_kernel, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
 from icpnp.residuals.scene import JointProblem
 from icpnp.scene import refine_scene
-from icpnp.scene.image import image_edges, pyramid_scale
+from icpnp.scene.image import image_edges, pyramid_scale, stack_frames
 from icpnp.scene.refine import frame_edges, scene_terms
 from icpnp.silhouette import ScanGeometry
 
@@ -83,7 +83,16 @@ def scene_only(ds: Any, obs: list[Observation], cfg: CalibrationConfig) -> np.nd
     ]
     for blur in cfg.scene.blur_px:
         per = [image_edges(f.image, blur, scale=pyramid_scale(blur)) for f in frames]
-        terms = scene_terms(frames, per, ds.camera, T, cfg, len(obs), 2 * blur + 1)
+        terms = scene_terms(
+            frames,
+            stack_frames(per),
+            ds.camera,
+            T,
+            cfg,
+            len(obs),
+            2 * blur + 1,
+            pyramid_scale(blur),
+        )
         lm = levenberg_marquardt(
             JointProblem(None, terms),
             T,

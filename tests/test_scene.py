@@ -142,6 +142,54 @@ def test_edges_are_placed_between_pixels_and_measured_to_their_line():
     assert abs(d[3] - 31.0) < 0.1  # beyond reach: the table's distance to the pixel (99)
 
 
+def test_coarse_maps_are_whole_blocks_of_the_image():
+    """A size the scale does not divide (KITTI's 375 rows): map pixel i is image pixels
+    [k i, k i + k), so a step's place maps back to the image exactly, at every border."""
+    for k in (2, 4, 8):
+        img = _step_image(u0=1000, h=375, w=1242).T.copy()  # a horizontal step at row 1000
+        img = np.ascontiguousarray(img[:1242, :375])
+        c = image_edges(img, blur_px=float(k), scale=k)
+        assert c.edges.shape == (1242 // k, 375 // k)
+        rows = np.nonzero(c.edges.any(axis=1))[0]
+        # the edge between image rows 999 and 1000, in map pixels: 1000 / k - 0.5
+        assert abs(c.points_uv[:, 1].mean() - (1000 / k - 0.5)) < 0.3, (k, rows)
+
+
+def test_tables_written_in_place_are_the_tables():
+    s = sim("street", 0, images=True, n_frames=2)
+    per = [image_edges(f.image, 1.0) for f in s.dataset.frames]
+    bins = [{0, 3}, {1}]
+    stack, lines = stack_lines(per, bins)
+    for i, e in enumerate(per):
+        for k, (t, near) in enumerate(e.tables_with_nearest(bins[i])):
+            j = N_ORIENTATIONS * i + k
+            a, n = int(stack.offset[j]), int(stack.width[j] * stack.height[j])
+            assert t.shape == (int(stack.height[j]), int(stack.width[j]))
+            assert np.array_equal(stack.sdf[a : a + n], t.ravel())
+            assert np.array_equal(lines.nearest[a : a + n], near.ravel())
+            assert lines.base[j] == sum(len(p.points_uv) for p in per[:i])
+            if k not in bins[i]:
+                assert t.shape == (2, 2) and np.all(t == MAX_DISTANCE_PX)
+    # the nearest edge pixel of a table is one of that table's orientations, near the pixel
+    t0, near0 = per[0].tables_with_nearest({0})[0]
+    v, u = np.nonzero(t0 <= 3)
+    idx = near0[v, u]
+    assert np.all(np.isin(per[0].bins[per[0].edges][idx], [5, 0, 1]))
+    gap = np.hypot(*(per[0].points_uv[idx] - np.c_[u, v]).T)
+    assert gap.max() < 3 + 1.0
+
+
+def test_a_turned_edge_looks_up_its_old_bins_table():
+    from icpnp.scene.refine import _table_bins
+
+    b = np.array([0, 1, 5, 2, 3])
+    assert np.array_equal(_table_bins(b, None), b)
+    # tables made of bins {0, 3}: 1 and 5 are 0's neighbours, 2 is 3's
+    assert np.array_equal(_table_bins(b, {0, 3}), [0, 0, 0, 3, 3])
+    # no table within one bin: its own (a placeholder, no pull)
+    assert np.array_equal(_table_bins(np.array([3]), {0}), [3])
+
+
 def test_a_flat_image_has_no_edges():
     e = image_edges(np.full((50, 60, 3), 128, np.uint8), blur_px=2.0)
     assert not e.edges.any()
@@ -229,6 +277,30 @@ def test_scene_stage_improves_a_structured_scene():
     assert out.support_after > out.support_before
     assert out.support_after - out.chance >= cfg.scene.min_support
     assert "refined with 2 frames" in out.message()
+
+
+def test_the_result_does_not_depend_on_the_threads():
+    s = sim("street", 4, images=True, texture="noise")
+    one = override(CalibrationConfig(), {"scene.threads": 1})
+    two = override(CalibrationConfig(), {"scene.threads": 2})
+    obs, res = _objects_result(s, one)
+    a = refine_scene(s.dataset, obs, res.T_cam_lidar, one, res.mask_dilation_px or 0.0)
+    b = refine_scene(s.dataset, obs, res.T_cam_lidar, two, res.mask_dilation_px or 0.0)
+    assert a.status == b.status == "refined"
+    # the same work on the same data; BLAS calls made beside other threads' may round
+    # differently (1e-13 m here)
+    assert np.allclose(a.T_cam_lidar, b.T_cam_lidar, rtol=0, atol=1e-9)
+    assert a.levels == b.levels
+
+
+def test_scene_threads_follow_the_config_then_omp(monkeypatch):
+    from icpnp.scene.refine import scene_threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert scene_threads(CalibrationConfig()) == 1
+    assert scene_threads(override(CalibrationConfig(), {"scene.threads": 3})) == 3
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert 1 <= scene_threads(CalibrationConfig()) <= 4
 
 
 def test_scene_stage_leaves_a_structureless_scene_alone():

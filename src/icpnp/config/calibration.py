@@ -521,6 +521,11 @@ class SceneConfig(Section):
     agreement_sigma: PosFloat = 3.0
     """The scene and object-only results disagree (WARN) when they differ by more than this
     many of their combined sigmas on some axis."""
+    threads: NonNegInt = 0
+    """Threads for the per-frame work (depth edges, image edges and their tables), which runs
+    beside the solve; 0: ``OMP_NUM_THREADS`` when it is set (a batch worker's 1), else as many
+    as the CPUs this process may use, at most 4. The result does not depend on it (but for
+    rounding: BLAS calls made beside other threads' may round differently, 1e-13 m)."""
 
 
 @dataclass(frozen=True)

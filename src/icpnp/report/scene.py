@@ -54,7 +54,7 @@ def scene_pictures(
 ) -> ScenePictures | None:
     """The frame's scene pictures, or None when there is nothing to draw (no image, the scene
     stage did not run, or the scan has no depth edge in view)."""
-    from icpnp.scene.image import image_edges
+    from icpnp.scene.image import image_edges, stack_frames
     from icpnp.scene.refine import frame_edges, image_circle, scene_terms
 
     scene = result.scene or {}
@@ -69,10 +69,11 @@ def scene_pictures(
         return None
     valid = image_circle(cam)
     finest = image_edges(frame.image, min(cfg.scene.blur_px), valid=valid)
+    packed = stack_frames([finest])
     scale = display_scale(cam, max_width_px)
     panels, shares = [], []
     for T, what in ((T_objects, "objects only"), (result.T_cam_lidar, "with the scene stage")):
-        term = scene_terms([fe], [finest], cam, T, cfg, 1, 3.0)[0]
+        term = scene_terms([fe], packed, cam, T, cfg, 1, 3.0)[0]
         d, ok = term.distances(T)
         matched = ok & (d <= cfg.scene.match_px)
         share = float(matched.sum()) / max(len(d), 1)

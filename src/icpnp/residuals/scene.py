@@ -100,9 +100,9 @@ class SceneEdgeTerm:
         inside = (u >= -0.5) & (v >= -0.5) & (u < w - 0.5) & (v < h - 0.5)
         iu = np.clip(np.rint(u).astype(np.int64), 0, w - 1)
         iv = np.clip(np.rint(v).astype(np.int64), 0, h - 1)
-        j = lines.nearest[self.tables.offset[t] + iv * w + iu]
+        j = lines.nearest[self.tables.offset[t] + iv * w + iu].astype(np.int64)
         ok = inside & (j >= 0)
-        near, j = near[ok], j[ok]
+        near, j = near[ok], j[ok] + lines.base[t[ok]]
         e = lines.points_uv[j].astype(float)
         n = lines.normals_uv[j].astype(float)
         dq = q[near] - e

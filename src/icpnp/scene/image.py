@@ -75,40 +75,64 @@ class ImageEdges:
         return [t for t, _ in self.tables_with_nearest(bins, nearest=False)]
 
     def tables_with_nearest(
-        self, bins: set[int] | None = None, nearest: bool = True
+        self,
+        bins: set[int] | None = None,
+        nearest: bool = True,
+        out: list[tuple[NDArray[np.float32], NDArray[np.int32]]] | None = None,
     ) -> list[tuple[NDArray[np.float32], NDArray[np.int32] | None]]:
         """:meth:`tables`, each with (``nearest``) the index (into ``points_uv``) of the edge
-        pixel nearest to every pixel (-1 where none is: an unused or empty table)."""
-        out: list[tuple[NDArray[np.float32], NDArray[np.int32] | None]] = []
-        rank = np.cumsum(self.edges.ravel(), dtype=np.int64) - 1 if nearest else None
-        for k in range(N_ORIENTATIONS):
-            if bins is not None and k not in bins:
-                none: NDArray[np.int32] | None = np.full((2, 2), -1, np.int32) if nearest else None
-                out.append((np.full((2, 2), MAX_DISTANCE_PX, np.float32), none))
+        pixel nearest to every pixel (-1 where none is: an unused or empty table). ``out``: per
+        bin, the arrays to write them into (shaped as :func:`table_shapes` says), e.g. views of
+        one stack's flat arrays, so that nothing is copied after."""
+        tables: list[tuple[NDArray[np.float32], NDArray[np.int32] | None]] = []
+        flat = np.flatnonzero(self.edges.ravel())  # raster order, as points_uv
+        edge_bins = self.bins.ravel()[flat].astype(np.int64)
+        for k, shape in enumerate(table_shapes(self.edges.shape, bins)):
+            if out is not None:
+                d, idx = out[k]
+                if d.shape != shape or idx.shape != shape:
+                    raise ValueError(f"table {k}: shape {d.shape}, not {shape}")
+                idx_out: NDArray[np.int32] | None = idx
+            else:
+                d = np.empty(shape, np.float32)
+                idx_out = np.empty(shape, np.int32) if nearest else None
+            tables.append((d, idx_out))
+            near = np.zeros(N_ORIENTATIONS, bool)
+            near[[(k - 1) % N_ORIENTATIONS, k, (k + 1) % N_ORIENTATIONS]] = True
+            sel = np.flatnonzero(near[edge_bins]) if shape == self.edges.shape else flat[:0]
+            if not len(sel):  # unused (a 2 x 2 placeholder) or no edge of these orientations
+                d.fill(MAX_DISTANCE_PX)
+                if idx_out is not None:
+                    idx_out.fill(-1)
                 continue
-            near = (k - 1) % N_ORIENTATIONS, k, (k + 1) % N_ORIENTATIONS
-            on = np.isin(self.bins, near)
-            if not on.any():
-                none = (
-                    np.full(self.edges.shape, -1, dtype=np.int32).reshape(self.edges.shape)
-                    if nearest
-                    else None
+            off = np.ones(self.edges.shape, np.uint8)
+            off.ravel()[flat[sel]] = 0
+            if idx_out is None:
+                cv2.distanceTransform(off, cv2.DIST_L2, cv2.DIST_MASK_PRECISE, dst=d)
+            else:
+                _, lab = cv2.distanceTransformWithLabels(
+                    off, cv2.DIST_L2, cv2.DIST_MASK_5, dst=d, labelType=cv2.DIST_LABEL_PIXEL
                 )
-                out.append((np.full(self.edges.shape, MAX_DISTANCE_PX, np.float32), none))
-                continue
-            off = (~on).astype(np.uint8)
-            if rank is None:
-                d = cv2.distanceTransform(off, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-                out.append((np.minimum(d, MAX_DISTANCE_PX).astype(np.float32), None))
-                continue
-            d, lab = cv2.distanceTransformWithLabels(
-                off, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
-            )
-            # labels number the zero (edge) pixels from 1 in raster order
-            pixel = np.flatnonzero(on.ravel())
-            idx = rank[pixel][np.maximum(lab.ravel() - 1, 0)].astype(np.int32)
-            out.append((np.minimum(d, MAX_DISTANCE_PX).astype(np.float32), idx.reshape(on.shape)))
-        return out
+                # labels number the zero (edge) pixels from 1 in raster order
+                labels = np.asarray(lab, np.int64 if lab.dtype != np.int32 else np.int32)
+                labels -= 1
+                np.take(sel.astype(np.int32), labels, out=idx_out)
+            np.minimum(d, MAX_DISTANCE_PX, out=d)
+        return tables
+
+
+def table_shapes(map_shape: tuple[int, ...], bins: set[int] | None) -> list[tuple[int, int]]:
+    """Per orientation bin, the shape of its table for an edge map of ``map_shape``: the map's
+    for the bins in ``bins`` (all when None), 2 x 2 for the others (never looked up)."""
+    h, w = int(map_shape[0]), int(map_shape[1])
+    return [(h, w) if bins is None or k in bins else (2, 2) for k in range(N_ORIENTATIONS)]
+
+
+def map_shape(image_shape: tuple[int, ...], scale: int) -> tuple[int, int]:
+    """The edge maps' shape of an image of ``image_shape`` at pyramid ``scale`` (see
+    :func:`image_edges`)."""
+    h, w = int(image_shape[0]), int(image_shape[1])
+    return (h, w) if scale <= 1 else (max(h // scale, 2), max(w // scale, 2))
 
 
 def pyramid_scale(blur_px: float) -> int:
@@ -127,48 +151,85 @@ def image_edges(
     high_quantile: float = 0.9,
     valid: NDArray[np.bool_] | None = None,
     scale: int = 1,
+    tables: set[int] | None = None,
 ) -> ImageEdges:
     """Canny edges of the grey image blurred by ``blur_px`` (Gaussian sigma, image pixels),
     thresholds from the gradient magnitude's quantiles (``high_quantile``, and 40% of it for the
     low one), so that dark and bright images get alike many edges. ``valid`` (H, W): pixels
     that may hold an edge (a fisheye's image circle). ``scale``: find them in the image shrunk
-    this many times (:func:`pyramid_scale`)."""
+    this many times (:func:`pyramid_scale`). ``tables``: the orientation tables that will be
+    made of them (None: all); the edges none of them holds keep their pixel's place (they are
+    never measured to)."""
     g8 = grey(image)
     if scale > 1:
-        h, w = g8.shape
-        size = (max(w // scale, 2), max(h // scale, 2))
-        g8 = np.asarray(cv2.resize(g8, size, interpolation=cv2.INTER_AREA), np.uint8)
+        # whole blocks of scale x scale pixels only (the last rows and columns that do not fill
+        # one are left off the map), so that map pixel i is image pixels [scale i, scale i + 1)
+        h, w = map_shape(g8.shape, scale)
+        g8 = _block_mean(g8, h, w, scale)
         if valid is not None:
-            valid = cv2.resize(valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+            valid = _block_mean(valid.astype(np.uint8) * 255, h, w, scale) == 255
     blur = blur_px / scale
     if blur > 0.3:
         g8 = np.asarray(cv2.GaussianBlur(g8, (0, 0), blur), np.uint8)
     g = g8.astype(np.float32)
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    mag = np.hypot(gx, gy)
+    mag = cv2.magnitude(gx, gy)
     sample = mag.ravel()[:: max(mag.size // 40000, 1)]  # a quantile of 40k pixels is enough
-    hi = max(float(np.quantile(sample, high_quantile)) if sample.size else 0.0, 4.0)
+    hi = max(_quantile(sample, high_quantile), 4.0)
     edges = cv2.Canny(g8, 0.4 * hi, hi, L2gradient=True).astype(bool)
     if valid is not None:
         edges &= cv2.erode(valid.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    th = np.mod(np.arctan2(gy, gx), np.pi)
+    v, u = np.nonzero(edges)
+    ex, ey = gx[v, u].astype(np.float64), gy[v, u].astype(np.float64)
+    th = np.mod(np.arctan2(ey, ex), np.pi)
     bins = np.full(edges.shape, -1, np.int8)
-    b = np.floor(th[edges] / (np.pi / N_ORIENTATIONS) + 0.5).astype(np.int64) % N_ORIENTATIONS
-    bins[edges] = b.astype(np.int8)
-    points, normals = _subpixel(edges, gx, gy, mag)
+    b = np.floor(th / (np.pi / N_ORIENTATIONS) + 0.5).astype(np.int64) % N_ORIENTATIONS
+    bins[v, u] = b.astype(np.int8)
+    if tables is None:
+        points, normals = _subpixel(v, u, ex, ey, mag)
+    else:  # only the edges some table holds are ever measured to
+        window = np.zeros(N_ORIENTATIONS, bool)
+        for k in tables:
+            window[[(k - 1) % N_ORIENTATIONS, k, (k + 1) % N_ORIENTATIONS]] = True
+        held = np.flatnonzero(window[b])
+        points = np.stack([u, v], axis=1).astype(np.float32)
+        normals = np.zeros((len(u), 2), np.float32)
+        points[held], normals[held] = _subpixel(v[held], u[held], ex[held], ey[held], mag)
     return ImageEdges(edges, bins, scale, points, normals)
 
 
+def _quantile(sample: NDArray[Any], q: float) -> float:
+    """The ``q`` quantile of ``sample`` (the lower of the two values around it; 0 when
+    empty): a partition, not a sort."""
+    if not sample.size:
+        return 0.0
+    k = min(int(q * (sample.size - 1)), sample.size - 1)
+    return float(np.partition(sample, k)[k])
+
+
+def _block_mean(image: NDArray[np.uint8], h: int, w: int, k: int) -> NDArray[np.uint8]:
+    """(h, w) means of the k x k blocks of ``image`` (padded by its edge when it is smaller than
+    h k x w k)."""
+    need_h, need_w = h * k, w * k
+    if image.shape[0] < need_h or image.shape[1] < need_w:
+        image = np.pad(
+            image,
+            ((0, max(need_h - image.shape[0], 0)), (0, max(need_w - image.shape[1], 0))),
+            mode="edge",
+        )
+    crop = np.ascontiguousarray(image[:need_h, :need_w])
+    return np.asarray(cv2.resize(crop, (w, h), interpolation=cv2.INTER_AREA), np.uint8)
+
+
 def _subpixel(
-    edges: NDArray[np.bool_], gx: NDArray[Any], gy: NDArray[Any], mag: NDArray[Any]
+    v: NDArray[np.int64], u: NDArray[np.int64], gx: FloatArray, gy: FloatArray, mag: NDArray[Any]
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """Each edge pixel's place on its edge: the vertex of the parabola through the gradient
-    magnitude one pixel either side along the gradient (within half a pixel). A sharp step
-    between two pixels has equal magnitudes on both and Canny keeps the first: half a pixel
-    off, always the same way, without this."""
-    v, u = np.nonzero(edges)
-    g = np.stack([gx[v, u], gy[v, u]], axis=1).astype(np.float64)
+    """Each edge pixel's (rows v, columns u, gradient gx, gy there) place on its edge: the
+    vertex of the parabola through the gradient magnitude ``mag`` one pixel either side along
+    the gradient (within half a pixel). A sharp step between two pixels has equal magnitudes
+    on both and Canny keeps the first: half a pixel off, always the same way, without this."""
+    g = np.stack([gx, gy], axis=1)
     n = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
     m = mag.astype(np.float32)
 
@@ -201,39 +262,115 @@ def _subpixel(
 @dataclass(frozen=True)
 class EdgeLines:
     """The edge pixels behind a :class:`~icpnp.matching.FieldStack` of orientation tables:
-    per table pixel, the nearest edge pixel (``nearest``, laid out as the stack's tables;
-    an index into ``points_uv`` / ``normals_uv``, -1: none), so that a point near an edge is
-    measured to the edge's line through that pixel's sub-pixel place (not to the pixel's
-    centre, up to half a pixel off)."""
+    per table pixel, the nearest edge pixel (``nearest``, laid out as the stack's tables; an
+    index into its frame's edge pixels, -1: none; ``base`` per table: where that frame's edge
+    pixels start in ``points_uv`` / ``normals_uv``), so that a point near an edge is measured to
+    the edge's line through that pixel's sub-pixel place (not to the pixel's centre, up to half
+    a pixel off)."""
 
     nearest: NDArray[np.int32]
     points_uv: NDArray[np.float32]
     normals_uv: NDArray[np.float32]
+    base: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class FrameTables:
+    """One image's edges at one level, its tables written into a :class:`TableStack`."""
+
+    edges: ImageEdges
+    frame: int
+
+
+class TableStack:
+    """The orientation tables of every frame at one level, allocated at once (table
+    ``N_ORIENTATIONS * frame + bin``), so that each frame's tables are written in place by
+    :func:`frame_tables` (from any thread: frames write disjoint parts) and nothing is copied
+    to pack them."""
+
+    def __init__(self, shapes: list[tuple[int, int]], bins: list[set[int] | None]) -> None:
+        """``shapes``: each frame's edge-map shape (:func:`map_shape`); ``bins``: the bins
+        each looks up (None: all)."""
+        sizes = [s for shape, b in zip(shapes, bins, strict=True) for s in table_shapes(shape, b)]
+        h = np.array([s[0] for s in sizes], np.int64)
+        w = np.array([s[1] for s in sizes], np.int64)
+        self.offset = np.r_[0, np.cumsum(h * w)[:-1]].astype(np.int64)
+        self.height, self.width = h, w
+        total = int((h * w).sum())
+        self.sdf = np.empty(total, np.float32)
+        self.nearest = np.empty(total, np.int32)
+        self.bins = bins
+
+    def views(self, frame: int) -> list[tuple[NDArray[np.float32], NDArray[np.int32]]]:
+        """The frame's tables (distance, nearest edge pixel) as (H, W) views."""
+        out = []
+        for k in range(N_ORIENTATIONS * frame, N_ORIENTATIONS * (frame + 1)):
+            a, n = int(self.offset[k]), int(self.height[k] * self.width[k])
+            shape = (int(self.height[k]), int(self.width[k]))
+            out.append((self.sdf[a : a + n].reshape(shape), self.nearest[a : a + n].reshape(shape)))
+        return out
+
+    def finish(self, frames: list[FrameTables]) -> tuple[FieldStack, EdgeLines]:
+        """The stack and its :class:`EdgeLines` once every frame's tables are written."""
+        frames = sorted(frames, key=lambda f: f.frame)
+        counts = [len(f.edges.points_uv) if f.edges.points_uv is not None else 0 for f in frames]
+        start = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
+        z = np.zeros((0, 2), np.float32)
+        pts = [f.edges.points_uv for f in frames if f.edges.points_uv is not None]
+        nrm = [f.edges.normals_uv for f in frames if f.edges.normals_uv is not None]
+        lines = EdgeLines(
+            self.nearest,
+            np.concatenate(pts) if pts else z,
+            np.concatenate(nrm) if nrm else z.copy(),
+            np.repeat(start, N_ORIENTATIONS),
+        )
+        n = len(self.offset)
+        stack = FieldStack(
+            self.sdf,
+            np.zeros(len(self.sdf), bool),
+            self.offset,
+            self.width,
+            self.height,
+            np.zeros((n, 4), bool),
+        )
+        return stack, lines
+
+
+def frame_tables(
+    image: NDArray[np.uint8],
+    blur_px: float,
+    stack: TableStack,
+    frame: int,
+    valid: NDArray[np.bool_] | None = None,
+    scale: int = 1,
+) -> FrameTables:
+    """:func:`image_edges` and its tables with their nearest edge pixels, written into
+    ``stack``'s part of ``frame``: one frame's work at one level, independent of every other
+    frame's (the scene stage runs them side by side)."""
+    e = image_edges(image, blur_px, valid=valid, scale=scale, tables=stack.bins[frame])
+    e.tables_with_nearest(stack.bins[frame], out=stack.views(frame))
+    return FrameTables(e, frame)
+
+
+def stack_frames(
+    per_frame: list[ImageEdges], bins: list[set[int]] | None = None
+) -> tuple[FieldStack, EdgeLines]:
+    """Every frame's tables packed (table ``N_ORIENTATIONS * frame + bin``) with their
+    :class:`EdgeLines` (``bins``: per frame, the bins it looks up)."""
+    b: list[set[int] | None] = list(bins) if bins is not None else [None] * len(per_frame)
+    stack = TableStack([e.edges.shape for e in per_frame], b)
+    done = []
+    for i, e in enumerate(per_frame):
+        e.tables_with_nearest(b[i], out=stack.views(i))
+        done.append(FrameTables(e, i))
+    return stack.finish(done)
 
 
 def stack_lines(
     per_frame: list[ImageEdges], bins: list[set[int]] | None = None
 ) -> tuple[FieldStack, EdgeLines]:
     """:func:`stack_tables` with the tables' :class:`EdgeLines`."""
-    tables, nearest, points, normals = [], [], [], []
-    base = 0
-    for k, e in enumerate(per_frame):
-        assert e.points_uv is not None and e.normals_uv is not None
-        for t, near in e.tables_with_nearest(bins[k] if bins is not None else None):
-            tables.append(t)
-            assert near is not None
-            nearest.append(np.where(near >= 0, near + base, -1).astype(np.int32).ravel())
-        points.append(e.points_uv)
-        normals.append(e.normals_uv)
-        base += len(e.points_uv)
-    stack = _stack(tables)
-    z = np.zeros((0, 2), np.float32)
-    lines = EdgeLines(
-        np.concatenate(nearest) if nearest else np.zeros(0, np.int32),
-        np.concatenate(points) if points else z,
-        np.concatenate(normals) if normals else z.copy(),
-    )
-    return stack, lines
+    return stack_frames(per_frame, bins)
 
 
 def stack_tables(per_frame: list[ImageEdges], bins: list[set[int]] | None = None) -> FieldStack:

@@ -20,9 +20,12 @@ Steps (:func:`refine_scene`):
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +36,7 @@ from icpnp.camera import Camera
 from icpnp.config import CalibrationConfig
 from icpnp.dataset.types import Dataset, Frame
 from icpnp.geometry import pose_error
+from icpnp.matching import FieldStack
 from icpnp.methods.lm import fine_kernel, levenberg_marquardt
 from icpnp.observations import Observation
 from icpnp.residuals import SilhouetteModel
@@ -41,11 +45,14 @@ from icpnp.residuals.scene import JointProblem, SceneEdgeTerm
 from icpnp.scene.edges import DepthEdges, depth_edges
 from icpnp.scene.image import (
     N_ORIENTATIONS,
+    EdgeLines,
+    FrameTables,
     ImageEdges,
-    image_edges,
+    TableStack,
+    frame_tables,
+    map_shape,
     orientation_bin,
     pyramid_scale,
-    stack_lines,
 )
 from icpnp.silhouette import ScanGeometry
 from icpnp.verdict import INFO, WARN, Check
@@ -54,6 +61,8 @@ if TYPE_CHECKING:
     from icpnp.result import CalibrationResult
 
 FloatArray = NDArray[np.float64]
+A = TypeVar("A")
+R = TypeVar("R")
 
 SHIFTS = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], float)
 SHIFTS /= np.linalg.norm(SHIFTS, axis=1, keepdims=True)
@@ -183,10 +192,11 @@ def frame_edges(
     use = np.isfinite(r) & (r >= ex.min_range_m) & (r <= min(ex.max_range_m, 2 * sc.max_range_m))
     if geometry is None:
         geometry = ScanGeometry.from_cloud(frame.cloud)
-    if ground is None:
+    if ground is None:  # over the whole sweep in range, as an extraction finds it
         from icpnp.objects.segment import remove_ground
 
         ground = remove_ground(pts, ex, np.random.default_rng(0), candidates=use).mask
+    use &= _near_view(pts, camera, T_cam_lidar)
     fg = use & ~ground & (r <= sc.max_range_m)
     own = [p for p in object_points if len(p)]
     if own and fg.any():
@@ -222,6 +232,64 @@ def frame_edges(
     return FrameEdges(frame.stem, e, frame.image, n_found, spacing, n_wide)
 
 
+VIEW_MARGIN = 0.25
+"""Scan points are looked at for depth edges out to this share of the image's size beyond its
+border (at the objects' result): the neighbours of every edge that can come into view, without
+the work of the whole sweep."""
+
+
+def _near_view(pts: FloatArray, camera: Camera, T_cam_lidar: FloatArray) -> NDArray[np.bool_]:
+    """(N,) the points that project within :data:`VIEW_MARGIN` of the image."""
+    R, t = T_cam_lidar[:3, :3], T_cam_lidar[:3, 3]
+    with np.errstate(invalid="ignore", over="ignore"):
+        uv, valid = camera.project(pts @ R.T + t)
+        mu, mv = VIEW_MARGIN * camera.width, VIEW_MARGIN * camera.height
+        return np.asarray(
+            valid
+            & (uv[:, 0] > -mu)
+            & (uv[:, 0] < camera.width + mu)
+            & (uv[:, 1] > -mv)
+            & (uv[:, 1] < camera.height + mv),
+            bool,
+        )
+
+
+def scene_threads(cfg: CalibrationConfig) -> int:
+    """The threads of the per-frame work (``scene.threads``; 0: ``OMP_NUM_THREADS`` when set,
+    else the CPUs this process may use, at most 4)."""
+    if cfg.scene.threads > 0:
+        return int(cfg.scene.threads)
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(4, cpus))
+
+
+class _Inline:
+    """An executor that runs each job when it is submitted (one thread: no pool to start)."""
+
+    def __enter__(self) -> _Inline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def submit(self, fn: Callable[..., R], /, *args: Any) -> Future[R]:
+        job: Future[R] = Future()
+        try:
+            job.set_result(fn(*args))
+        except BaseException as exc:  # re-raised by result(), as a pool's job would
+            job.set_exception(exc)
+        return job
+
+    def map(self, fn: Callable[[A], R], items: Iterable[A]) -> Iterator[R]:
+        return (fn(x) for x in items)
+
+
 def _weight(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
     """Independent measurements per edge point: its spacing to the next sample of its outline
     over the correlation length (at most one), times the edge points it stands for when the
@@ -237,23 +305,53 @@ def _sigma(f: FrameEdges, camera: Camera, cfg: CalibrationConfig) -> FloatArray:
     return np.hypot(cfg.scene.sigma_px, camera.fx * f.edges.gap_rad / np.sqrt(12.0))
 
 
+def frame_bins(f: FrameEdges, camera: Camera, T_cam_lidar: FloatArray) -> set[int]:
+    """The orientation bins a frame's depth edges look up at T_cam_lidar (the tables a level
+    makes: a point whose normal has since turned into a neighbouring bin looks up its old
+    bin's table, which holds its new bin's edges too, :func:`_table_bins`)."""
+    return {int(b) for b in np.unique(orientation_bin(f.edges.normals_uv(camera, T_cam_lidar)[0]))}
+
+
+def _table_bins(bins: NDArray[np.int64], made: set[int] | None) -> NDArray[np.int64]:
+    """Each point's table among those ``made`` (None: all): its own bin's, else a neighbour's
+    (which covers its bin as well: a table holds its bin and both neighbours' edges), else its
+    own (a placeholder: no pull)."""
+    if made is None or all(int(b) in made for b in np.unique(bins)):
+        return bins
+    have = np.zeros(N_ORIENTATIONS, bool)
+    have[list(made)] = True
+    out = bins.copy()
+    for step in (-1, 1):
+        other = (bins + step) % N_ORIENTATIONS
+        swap = ~have[out] & have[other]
+        out[swap] = other[swap]
+    return out
+
+
 def scene_terms(
     frames: list[FrameEdges],
-    per_frame: list[ImageEdges],
+    packed: tuple[FieldStack, EdgeLines],
     camera: Camera,
     T_cam_lidar: FloatArray,
     cfg: CalibrationConfig,
     n_observations: int,
     scale_px: float,
+    level: int = 1,
+    packed_bins: list[set[int] | None] | None = None,
 ) -> list[SceneEdgeTerm]:
     """The scene rows of every frame, orientations taken at T_cam_lidar: one term (each
     point looks up its own frame's tables), so that a solver's evaluation costs one call
-    however many frames there are (empty: no frame)."""
+    however many frames there are (empty: no frame). ``packed``: every frame's tables at this
+    level and their lines (:class:`~icpnp.scene.image.TableStack`, with the bins
+    :func:`frame_bins` names; ``scale_px``'s level)."""
     if not frames:
         return []
-    level = per_frame[0].scale if per_frame else 1
-    orientation = [orientation_bin(f.edges.normals_uv(camera, T_cam_lidar)[0]) for f in frames]
-    tables, lines = stack_lines(per_frame, [{int(b) for b in np.unique(o)} for o in orientation])
+    tables, lines = packed
+    tables_bins = packed_bins if packed_bins is not None else [None] * len(frames)
+    orientation = [
+        _table_bins(orientation_bin(f.edges.normals_uv(camera, T_cam_lidar)[0]), made)
+        for f, made in zip(frames, tables_bins, strict=True)
+    ]
     table = np.concatenate([N_ORIENTATIONS * i + o for i, o in enumerate(orientation)])
     frame_index = np.concatenate([np.full(len(f.edges), i, np.int64) for i, f in enumerate(frames)])
     return [
@@ -339,60 +437,94 @@ def refine_scene(
         for o in observations:
             object_points.setdefault(o.frame, []).append(o.points_lidar)
     geometries = geometries or {}
-    frames: list[FrameEdges] = []
-    rng = np.random.default_rng(0)
-    any_image = False
-    for f in dataset.frames:
-        if f.image is None:
-            continue
-        any_image = True
-        geo, ground = geometries.get(f.stem, (None, None))
-        fe = frame_edges(f, camera, T0, cfg, object_points.get(f.stem, []), geo, ground, rng)
-        if fe is not None and len(fe.edges):
-            frames.append(fe)
-    if not any_image:
+    with_image = [f for f in dataset.frames if f.image is not None]
+    if not with_image:
         return SceneOutcome("no-images", T0, seconds=time.perf_counter() - t0)
-    n_edges = sum(len(f.edges) for f in frames)
-    n_wide = sum(f.n_wide for f in frames)
     sc = cfg.scene
-    if n_edges < sc.min_matched:
-        return SceneOutcome(
-            "no-structure",
-            T0,
-            frames=frames,
-            n_edges=n_edges,
-            n_wide=n_wide,
-            seconds=time.perf_counter() - t0,
-        )
-    model = SilhouetteModel(observations, camera, cfg.objective)
-    robust = fine_kernel(cfg.objective)
-    T = T0.copy()
-    problem: JointProblem | None = None
-    terms: list[SceneEdgeTerm] = []
-    levels: list[dict[str, Any]] = []
-    converged = True
     valid = image_circle(camera)
-    for blur in sc.blur_px:
-        k = pyramid_scale(blur)
-        per_frame = [image_edges(f.image, blur, valid=valid, scale=k) for f in frames]
-        scale = 2.0 * blur + 1.0
-        terms = scene_terms(frames, per_frame, camera, T, cfg, len(observations), scale)
-        problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
-        # the finest level may take twice as many: its convergence is the result's
-        finest = blur == sc.blur_px[-1]
-        lm = levenberg_marquardt(
-            problem, T, robust, sc.iterations * (2 if finest else 1), cfg.solver
-        )
-        T = lm.T_cam_lidar
-        converged = bool(lm.converged)
-        levels.append(
-            {
-                "blur_px": blur,
-                "iterations": lm.iterations,
-                "converged": converged,
-                "edge_density": _density(per_frame),
-            }
-        )
+    threads = scene_threads(cfg)
+    with ThreadPoolExecutor(threads) if threads > 1 else _Inline() as pool:
+
+        def edges_of(k: int) -> FrameEdges | None:
+            f = with_image[k]
+            geo, ground = geometries.get(f.stem, (None, None))
+            own = object_points.get(f.stem, [])
+            # a generator per frame: the subsample does not depend on the threads' order
+            rng = np.random.default_rng([0, k])
+            return frame_edges(f, camera, T0, cfg, own, geo, ground, rng)
+
+        found = list(pool.map(edges_of, range(len(with_image))))
+        frames = [fe for fe in found if fe is not None and len(fe.edges)]
+        n_edges = sum(len(f.edges) for f in frames)
+        n_wide = sum(f.n_wide for f in frames)
+        if n_edges < sc.min_matched:
+            return SceneOutcome(
+                "no-structure",
+                T0,
+                frames=frames,
+                n_edges=n_edges,
+                n_wide=n_wide,
+                seconds=time.perf_counter() - t0,
+            )
+        bins = [frame_bins(f, camera, T0) for f in frames]
+
+        def level(blur: float) -> tuple[TableStack, list[Future[FrameTables]]]:
+            k = pyramid_scale(blur)
+            stack = TableStack([map_shape(f.image.shape, k) for f in frames], list(bins))
+            jobs = [
+                pool.submit(frame_tables, f.image, blur, stack, i, valid, k)
+                for i, f in enumerate(frames)
+            ]
+            return stack, jobs
+
+        model = SilhouetteModel(observations, camera, cfg.objective)
+        robust = fine_kernel(cfg.objective)
+        T = T0.copy()
+        problem: JointProblem | None = None
+        terms: list[SceneEdgeTerm] = []
+        levels: list[dict[str, Any]] = []
+        converged = True
+        # each level's tables are made while the level before it is solved
+        pending = level(sc.blur_px[0])
+        for i, blur in enumerate(sc.blur_px):
+            stack, jobs = pending
+            per_frame = [job.result() for job in jobs]
+            if i + 1 < len(sc.blur_px):
+                pending = level(sc.blur_px[i + 1])
+            scale = 2.0 * blur + 1.0
+            packed = stack.finish(per_frame)
+            terms = scene_terms(
+                frames,
+                packed,
+                camera,
+                T,
+                cfg,
+                len(observations),
+                scale,
+                pyramid_scale(blur),
+                list(bins),
+            )
+            problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
+            # the finest level may take twice as many: its convergence is the result's
+            finest = i == len(sc.blur_px) - 1
+            lm = levenberg_marquardt(
+                problem,
+                T,
+                robust,
+                sc.iterations * (2 if finest else 1),
+                cfg.solver,
+            )
+            T = lm.T_cam_lidar
+            converged = bool(lm.converged)
+            levels.append(
+                {
+                    "blur_px": blur,
+                    "iterations": lm.iterations,
+                    "evaluations": lm.evaluations,
+                    "converged": converged,
+                    "edge_density": _density([p.edges for p in per_frame]),
+                }
+            )
     # the finest level's tables judge the match (the same ones for the objects' result), on
     # the sharp edges (all of them when none is)
     only: list[NDArray[np.bool_]] | None = sharp(terms, sc.match_px)

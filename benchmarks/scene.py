@@ -2,8 +2,9 @@
 
 Every trial simulates a scene (seed = trial number), solves the objects from the scenario's
 initial guess on the simulator's true object points (Table 2's ``default``), then runs the scene
-stage (:func:`icpnp.scene.refine_scene`) from that result. Both results come from the same run,
-so "off" and "on" are the same trials by construction. Cases (``--cases``):
+stage from that result as ``icpnp calibrate`` runs it (:func:`icpnp.calibrate.scene_stage`:
+the joint solve, then the joint covariance and every check again). Both results come from the
+same run, so "off" and "on" are the same trials by construction. Cases (``--cases``):
 
 - ``street``: the paper's setup (a Jackal 3-4 m ahead in 2 frames, OS1-32, 640x480 camera, 45
   deg / 0.5 m initial error per axis) in a street: 8 trees, 6 poles, 4 buildings, 3 parked cars,
@@ -20,8 +21,12 @@ so "off" and "on" are the same trials by construction. Cases (``--cases``):
 The images are rendered with each of the simulator's texture models (``--textures``: sines,
 noise, flat); the stage was developed on 'noise', so 'sines' and 'flat' are renderers it was
 not tuned on. "Converged" is within 5 deg and 0.25 m of the truth (Table 2's rule). Times: the
-object solve and the scene stage of each trial, measured in the same process, one after the
-other (their ratio is what the issue bounds: <= 50%).
+object solve (with its covariance and checks) and the scene stage (with its own) of each
+trial, measured in the same process, one after the other (their ratio is what the issue
+bounds: <= 50%). The stage is timed twice: as it runs after an extraction, which has found
+each scan's geometry and ground already (the result reported), and as it runs when the object
+points are given and it finds them itself. Timings want ``--jobs 1`` on a quiet machine (the
+stage's per-frame work uses ``scene.threads``, all the CPUs by default).
 
 Usage::
 
@@ -39,6 +44,7 @@ Prints Markdown tables and writes every trial to JSON (bench_out/ is git-ignored
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import multiprocessing as mp
 import time
@@ -47,12 +53,14 @@ from typing import Any
 
 import numpy as np
 
-from icpnp.calibrate import solve
+from icpnp.calibrate import scene_stage, solve
 from icpnp.cli._common import parse_sets
 from icpnp.config import CalibrationConfig, override
+from icpnp.dataset.types import Frame
 from icpnp.errors import IcpnpError
 from icpnp.geometry import pose_error
-from icpnp.scene import refine_scene
+from icpnp.objects.segment import remove_ground
+from icpnp.silhouette import ScanGeometry
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import texture_only, truth_observations
 
@@ -103,30 +111,52 @@ def run_trial(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         res = solve(obs, ds.camera, s.T_cam_lidar_init, config=cfg)
     except IcpnpError as exc:
         return row | {"error": str(exc)}
+    T_off = res.T_cam_lidar.copy()
     t1 = time.perf_counter()
-    out = refine_scene(ds, obs, res.T_cam_lidar, cfg, res.mask_dilation_px or 0.0)
+    # the stage as it runs after an extraction, which has found each scan's geometry and
+    # ground already (not timed here: extraction's work) ...
+    geometries = {f.stem: scan_geometry(f, cfg) for f in ds.frames}
     t2 = time.perf_counter()
-    for key, T in (("off", res.T_cam_lidar), ("on", out.T_cam_lidar)):
+    judged = scene_stage(ds, obs, copy.deepcopy(res), "default", cfg, None, geometries)
+    t3 = time.perf_counter()
+    # ... and with the object points given, when the stage finds them itself (timed only)
+    scene_stage(ds, obs, res, "default", cfg, None, None)
+    t4 = time.perf_counter()
+    out = judged.scene or {}
+    for key, T in (("off", T_off), ("on", judged.T_cam_lidar)):
         e = pose_error(T, s.T_cam_lidar_true)
         row[key] = {
             "rotation_deg": e.rotation_deg,
             "translation_m": e.translation_m,
             "rpy_deg": list(map(float, e.rpy_deg)),
         }
-    moved = pose_error(out.T_cam_lidar, res.T_cam_lidar)
+    moved = pose_error(judged.T_cam_lidar, T_off)
     row |= {
-        "status": out.status,
-        "edges": out.n_edges,
-        "support_before": out.support_before,
-        "support_after": out.support_after,
-        "chance": out.chance,
+        "status": out.get("status"),
+        "edges": out.get("edges"),
+        "support_before": out.get("support_before"),
+        "support_after": out.get("support_after"),
+        "chance": out.get("chance"),
         "moved_deg": moved.rotation_deg,
         "moved_m": moved.translation_m,
         "objects_s": t1 - t0,
-        "scene_s": t2 - t1,
+        "scene_s": t3 - t2,
+        "scene_given_s": t4 - t3,
+        "geometry_s": t2 - t1,
         "verdict_off": res.verdict,
     }
     return row
+
+
+def scan_geometry(frame: Frame, cfg: CalibrationConfig) -> tuple[ScanGeometry, np.ndarray]:
+    """A scan's geometry and ground mask as the extraction finds them
+    (:func:`icpnp.objects.extract.segment_frame`)."""
+    pts = frame.cloud.points
+    r = np.linalg.norm(pts, axis=1)
+    ex = cfg.extraction
+    in_range = (r >= ex.min_range_m) & (r <= ex.max_range_m)
+    ground = remove_ground(pts, ex, np.random.default_rng(0), candidates=in_range)
+    return ScanGeometry.from_cloud(frame.cloud), ground.mask
 
 
 def _stats(rows: list[dict[str, Any]], key: str) -> dict[str, float]:
@@ -157,6 +187,7 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         statuses = {s: sum(r["status"] == s for r in rs) for s in sorted({r["status"] for r in rs})}
         ratio = np.array([r["scene_s"] / r["objects_s"] for r in rs])
+        ratio_given = np.array([r["scene_given_s"] / r["objects_s"] for r in rs])
         out.append(
             {
                 "case": case,
@@ -172,6 +203,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "objects_s_median": float(np.median([r["objects_s"] for r in rs])),
                 "scene_s_median": float(np.median([r["scene_s"] for r in rs])),
                 "scene_over_objects_median": float(np.median(ratio)),
+                "scene_given_s_median": float(np.median([r["scene_given_s"] for r in rs])),
+                "scene_given_over_objects_median": float(np.median(ratio_given)),
             }
         )
     return out
@@ -206,14 +239,16 @@ def markdown(summary: list[dict[str, Any]]) -> str:
             )
     lines += [
         "",
-        "| case | texture | object solve (median) | scene stage (median) "
-        "| stage / solve (median) |",
-        "|---|---|---|---|---|",
+        "| case | texture | object solve (median) | scene stage after an extraction "
+        "| stage / solve | scene stage, object points given | stage / solve |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in summary:
         lines.append(
-            f"| {s['case']} | {s['texture']} | {s['objects_s_median']:.2f} s "
-            f"| {s['scene_s_median']:.2f} s | {100 * s['scene_over_objects_median']:.0f}% |"
+            f"| {s['case']} | {s['texture']} | {s['objects_s_median']:.3f} s "
+            f"| {s['scene_s_median']:.3f} s | {100 * s['scene_over_objects_median']:.0f}% "
+            f"| {s['scene_given_s_median']:.3f} s "
+            f"| {100 * s['scene_given_over_objects_median']:.0f}% |"
         )
     return "\n".join(lines)
 

@@ -164,7 +164,12 @@ def calibrate_observed(
     if cfg.scene.mode != "off":
         t0 = time.perf_counter()
         say("refining with the whole scene's depth edges")
-        result = _scene_stage(dataset, observations, extraction, result, method, cfg, mounting)
+        geometries = (
+            {s: (g.geometry, g.ground.mask) for s, g in extraction.segmentation.items()}
+            if extraction is not None
+            else None
+        )
+        result = scene_stage(dataset, observations, result, method, cfg, mounting, geometries)
         timings["scene"] = time.perf_counter() - t0
     result.timings_s = timings
     if extraction is not None:
@@ -175,18 +180,21 @@ def calibrate_observed(
     return result, observations
 
 
-def _scene_stage(
+def scene_stage(
     dataset: Dataset,
     observations: list[Observation],
-    extraction: Extraction | None,
     result: CalibrationResult,
     method: str,
     cfg: CalibrationConfig,
-    mounting: str | None,
+    mounting: str | None = None,
+    geometries: dict[str, tuple[ScanGeometry, NDArray[np.bool_]]] | None = None,
 ) -> CalibrationResult:
-    """The scene stage (:mod:`icpnp.scene`) from the objects' result: the joint result, judged
-    again (covariance of the joint problem, every check, and whether it agrees with the
-    objects' result), or the objects' result with the reason the scene could not help."""
+    """The scene stage (:mod:`icpnp.scene`) from the objects' result, as :func:`calibrate`
+    runs it: the joint result, judged again (covariance of the joint problem, every check, and
+    whether it agrees with the objects' result), or the objects' result with the reason the
+    scene could not help (``result`` itself, its ``scene`` summary and checks updated).
+    ``geometries``: per frame stem, the scan's geometry and ground mask when the extraction
+    that found the observations' points computed them (None: the stage computes its own)."""
     from icpnp.scene import refine_scene
     from icpnp.scene.refine import agreement
 
@@ -194,11 +202,6 @@ def _scene_stage(
         raise CalibrationError(
             "scene.mode is on but no frame has an image (give the images, or --scene off)"
         )
-    geometries = (
-        {s: (g.geometry, g.ground.mask) for s, g in extraction.segmentation.items()}
-        if extraction is not None
-        else None
-    )
     outcome = refine_scene(
         dataset,
         observations,

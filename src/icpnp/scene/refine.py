@@ -484,13 +484,15 @@ def refine_scene(
         terms: list[SceneEdgeTerm] = []
         levels: list[dict[str, Any]] = []
         converged = True
-        # each level's tables are made while the level before it is solved
-        pending = level(sc.blur_px[0])
+        # every level's tables are asked for at once (made in order, coarse first), so that the
+        # threads make the next ones while a level is solved
+        pending: list[tuple[TableStack, list[Future[FrameTables]]] | None] = (
+            [level(b) for b in sc.blur_px] if threads > 1 else [None] * len(sc.blur_px)
+        )
         for i, blur in enumerate(sc.blur_px):
-            stack, jobs = pending
+            stack, jobs = pending[i] or level(blur)
+            pending[i] = None  # the stack lives on in this level's terms only
             per_frame = [job.result() for job in jobs]
-            if i + 1 < len(sc.blur_px):
-                pending = level(sc.blur_px[i + 1])
             scale = 2.0 * blur + 1.0
             packed = stack.finish(per_frame)
             terms = scene_terms(

@@ -35,6 +35,7 @@ Usage::
         --out bench_out/scene_guards.json                                       # README
     python benchmarks/scene.py --cases street --seeds 50 --textures noise
     python benchmarks/scene.py --picture docs/scene_edges.png                  # README
+    PYTHONPATH=/tmp/base/src python benchmarks/scene.py ...   # the same on another checkout
     python benchmarks/scene.py --cases spread8 car16 --textures noise --jobs 2 \
         --set scene.max_gap_px=100 --out bench_out/scene_allgaps.json            # ablation
 
@@ -53,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from icpnp.calibrate import scene_stage, solve
+from icpnp.calibrate import solve
 from icpnp.cli._common import parse_sets
 from icpnp.config import CalibrationConfig, override
 from icpnp.dataset.types import Frame
@@ -63,6 +64,30 @@ from icpnp.objects.segment import remove_ground
 from icpnp.silhouette import ScanGeometry
 from icpnp.simulate import named_scenario, simulate
 from icpnp.simulate.truth import texture_only, truth_observations
+
+try:
+    from icpnp.calibrate import scene_stage
+except ImportError:  # a checkout from before it was public (PYTHONPATH=<old>/src: the baseline)
+    from types import SimpleNamespace
+
+    from icpnp.calibrate import _scene_stage  # type: ignore[attr-defined]
+
+    def scene_stage(  # type: ignore[misc]
+        dataset: Any,
+        observations: Any,
+        result: Any,
+        method: str,
+        cfg: Any,
+        mounting: Any = None,
+        geometries: Any = None,
+    ) -> Any:
+        seg = {
+            k: SimpleNamespace(geometry=g, ground=SimpleNamespace(mask=m))
+            for k, (g, m) in (geometries or {}).items()
+        }
+        extraction = SimpleNamespace(segmentation=seg) if geometries else None
+        return _scene_stage(dataset, observations, extraction, result, method, cfg, mounting)
+
 
 CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "street": ("street", {}),

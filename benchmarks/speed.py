@@ -23,9 +23,13 @@ Sections:
    the frames (the 8-frame scene's observations repeated) and 1x / 4x / 16x the object points
    (a close car's points thinned 16x, 4x and not at all, every point carried).
 
+The target cases have no camera images unless ``--images`` (then the scene stage runs, as
+``icpnp calibrate`` runs it by default when there are images; its time is the ``scene`` stage).
+
 Usage::
 
     python benchmarks/speed.py --baseline /tmp/speed-base/src [--repeats 3] [--skip-scaling]
+    python benchmarks/speed.py --images --skip-iterations --skip-scaling
 """
 
 from __future__ import annotations
@@ -56,10 +60,10 @@ CASES: dict[str, tuple[str, dict[str, Any], float]] = {
 SEED = 1
 
 
-def _simulate(scenario: str, overrides: dict[str, Any]) -> Any:
+def _simulate(scenario: str, overrides: dict[str, Any], images: bool = False) -> Any:
     from icpnp.simulate import named_scenario, simulate
 
-    return simulate(named_scenario(scenario, images=False, **overrides), seed=SEED)
+    return simulate(named_scenario(scenario, images=images, **overrides), seed=SEED)
 
 
 # ---------------------------------------------------------------- 1. targets (child process)
@@ -110,10 +114,12 @@ def _median_stages(runs: list[dict[str, float]]) -> dict[str, float]:
     return {k: statistics.median(r.get(k, 0.0) for r in runs) for k in keys}
 
 
-def targets(baseline: Path | None, repeats: int, tmp: Path) -> list[dict[str, Any]]:
+def targets(
+    baseline: Path | None, repeats: int, tmp: Path, images: bool = False
+) -> list[dict[str, Any]]:
     rows = []
     for name, (scenario, kw, target) in CASES.items():
-        s = _simulate(scenario, kw)
+        s = _simulate(scenario, kw, images)
         path = tmp / f"{scenario}.pkl"
         path.write_bytes(pickle.dumps((s.dataset, s.T_cam_lidar_init, s.T_cam_lidar_true)))
         args = ["--child-calibrate", str(path), "--repeats", "1"]
@@ -168,6 +174,8 @@ def print_targets(rows: list[dict[str, Any]]) -> None:
         )
     print("\nStages (median seconds; now / baseline):\n")
     order = ("extraction", "observations", "hypotheses", "solve", "quality", "refine", "bootstrap")
+    if any("scene" in r for row in rows for res in row["new"] for r in res["runs"]):
+        order = (*order, "scene")
     print("| case | " + " | ".join(order) + " |")
     print("|---|" + "---|" * len(order))
     for row in rows:
@@ -392,6 +400,11 @@ def main() -> None:
     )
     ap.add_argument("--baseline", type=Path, default=None, help="src folder of a baseline")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument(
+        "--images",
+        action="store_true",
+        help="the target cases with camera images (the scene stage then runs, as by default)",
+    )
     ap.add_argument("--skip-targets", action="store_true")
     ap.add_argument("--skip-iterations", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
@@ -407,7 +420,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         if not a.skip_targets:
-            print_targets(targets(a.baseline, a.repeats, tmp))
+            print_targets(targets(a.baseline, a.repeats, tmp, a.images))
         if not a.skip_iterations:
             print_iterations(*iterations(a.baseline, tmp))
     if not a.skip_scaling:

@@ -36,6 +36,7 @@ Usage::
     python benchmarks/scene.py --cases street --seeds 50 --textures noise
     python benchmarks/scene.py --picture docs/scene_edges.png                  # README
     PYTHONPATH=/tmp/base/src python benchmarks/scene.py ...   # the same on another checkout
+    python benchmarks/scene.py --scene-alone --cases spread8 car16 --textures noise  # README
     python benchmarks/scene.py --cases spread8 car16 --textures noise --jobs 2 \
         --set scene.max_gap_px=100 --out bench_out/scene_allgaps.json            # ablation
 
@@ -302,6 +303,79 @@ def picture(out: Path, seed: int = 3) -> None:
     )
 
 
+def scene_alone(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+    """Where the scene rows' own minimum lies: the scene rows alone (no object rows, no gate),
+    solved coarse to fine from the true extrinsic, as the stage's levels solve them."""
+    from icpnp.methods.lm import fine_kernel, levenberg_marquardt
+    from icpnp.residuals.scene import JointProblem
+    from icpnp.scene.image import image_edges, pyramid_scale, stack_frames
+    from icpnp.scene.refine import frame_edges, scene_terms
+
+    case, texture, seed, settings = args
+    name, overrides = CASES[case]
+    s = simulate(named_scenario(name, texture=texture, **overrides), seed=seed)
+    cfg = override(CalibrationConfig(), settings)
+    row: dict[str, Any] = {"case": case, "texture": texture, "seed": seed}
+    try:
+        obs = truth_observations(s)
+    except IcpnpError as exc:
+        return row | {"skipped": str(exc)}
+    ds, T = s.dataset, s.T_cam_lidar_true.copy()
+    own: dict[str, list[np.ndarray]] = {}
+    for o in obs:
+        own.setdefault(o.frame, []).append(o.points_lidar)
+    frames = [
+        fe
+        for f in ds.frames
+        if (fe := frame_edges(f, ds.camera, T, cfg, own.get(f.stem, []))) is not None
+        and len(fe.edges)
+    ]
+    for i, blur in enumerate(cfg.scene.blur_px):
+        k = pyramid_scale(blur)
+        packed = stack_frames([image_edges(f.image, blur, scale=k) for f in frames])
+        terms = scene_terms(frames, packed, ds.camera, T, cfg, len(obs), 2 * blur + 1, k)
+        finest = i == len(cfg.scene.blur_px) - 1
+        lm = levenberg_marquardt(
+            JointProblem(None, terms),
+            T,
+            fine_kernel(cfg.objective),
+            cfg.scene.iterations * (2 if finest else 1),
+            cfg.solver,
+        )
+        T = lm.T_cam_lidar
+    e = pose_error(T, s.T_cam_lidar_true)
+    return row | {
+        "rotation_deg": e.rotation_deg,
+        "translation_m": e.translation_m,
+        "rpy_deg": list(map(float, e.rpy_deg)),
+        "xyz_m": list(map(float, e.translation_xyz_m)),
+        "edges": sum(len(f.edges) for f in frames),
+    }
+
+
+def print_scene_alone(rows: list[dict[str, Any]]) -> None:
+    print(
+        "| case | texture | trials | scene rows alone, from the truth: median | "
+        "median abs roll / pitch / yaw | median abs x / y / z (lidar axes) | edges (median) |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    keys = dict.fromkeys((r["case"], r["texture"]) for r in rows)
+    for case, texture in keys:
+        rs = [r for r in rows if (r["case"], r["texture"]) == (case, texture) and "rpy_deg" in r]
+        if not rs:
+            continue
+        rpy = np.median(np.abs([r["rpy_deg"] for r in rs]), axis=0)
+        xyz = 100 * np.median(np.abs([r["xyz_m"] for r in rs]), axis=0)
+        print(
+            f"| {case} | {texture} | {len(rs)} "
+            f"| {np.median([r['rotation_deg'] for r in rs]):.3f}° / "
+            f"{100 * np.median([r['translation_m'] for r in rs]):.2f} cm "
+            f"| {rpy[0]:.3f}° / {rpy[1]:.3f}° / {rpy[2]:.3f}° "
+            f"| {xyz[0]:.2f} / {xyz[1]:.2f} / {xyz[2]:.2f} cm "
+            f"| {np.median([r['edges'] for r in rs]):.0f} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
@@ -310,6 +384,11 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="processes (timings want 1)")
     ap.add_argument("--out", type=Path, default=Path("bench_out/scene.json"))
     ap.add_argument("--picture", type=Path, help="only write the README's picture here")
+    ap.add_argument(
+        "--scene-alone",
+        action="store_true",
+        help="only solve the scene rows alone from the truth (where their own minimum lies)",
+    )
     ap.add_argument(
         "--set",
         dest="sets",
@@ -327,11 +406,15 @@ def main() -> None:
     jobs = [
         (c, t, s, settings) for c in args.cases for t in args.textures for s in range(args.seeds)
     ]
+    trial = scene_alone if args.scene_alone else run_trial
     if args.jobs > 1:
         with mp.Pool(args.jobs) as pool:
-            rows = pool.map(run_trial, jobs)
+            rows = pool.map(trial, jobs)
     else:
-        rows = [run_trial(j) for j in jobs]
+        rows = [trial(j) for j in jobs]
+    if args.scene_alone:
+        print_scene_alone(rows)
+        return
     summary = summarize(rows)
     print(markdown(summary))
     args.out.parent.mkdir(parents=True, exist_ok=True)

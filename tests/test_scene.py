@@ -279,6 +279,21 @@ def test_scene_stage_improves_a_structured_scene():
     assert "refined with 2 frames" in out.message()
 
 
+def test_the_gate_refuses_no_match_and_no_gain():
+    from icpnp.scene.refine import SceneOutcome, gate
+
+    cfg = CalibrationConfig()  # min_support 0.12, min_matched 40
+    assert gate(0.50, 0.60, 0.30, 1000, cfg) == "refined"
+    assert gate(0.50, 0.40, 0.30, 1000, cfg) == "no-match"  # 10 points over chance
+    assert gate(0.50, 0.60, 0.30, 100, cfg) == "no-match"  # 30 edges over chance
+    assert gate(0.62, 0.60, 0.30, 1000, cfg) == "no-gain"  # fewer than at the start
+    assert gate(0.60, 0.60, 0.30, 1000, cfg) == "refined"
+    out = SceneOutcome(
+        "no-gain", np.eye(4), support_before=0.62, support_after=0.6, chance=0.3, n_judged=1000
+    )
+    assert "matches fewer sharp depth edges than the objects' result" in out.message()
+
+
 def test_the_result_does_not_depend_on_the_threads():
     s = sim("street", 4, images=True, texture="noise")
     one = override(CalibrationConfig(), {"scene.threads": 1})

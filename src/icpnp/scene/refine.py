@@ -93,7 +93,8 @@ class SceneOutcome:
     Attributes:
         status: ``refined`` (the result moved to the joint solve's), ``no-structure`` (no depth
             edges to work with), ``no-match`` (the image's edges do not show the depth edges:
-            matched no better than chance), ``no-images`` (no frame has an image).
+            matched no better than chance), ``no-gain`` (the joint answer matches fewer of them
+            than the objects' result did), ``no-images`` (no frame has an image).
         T_cam_lidar: the joint solve's answer (the object result's when not ``refined``).
         problem: the joint problem at the finest level (for the covariance), when refined.
         frames: per frame, the depth edges used.
@@ -118,7 +119,8 @@ class SceneOutcome:
     converged: bool = True
     """The finest level's LM converged (else the joint result is judged not converged)."""
     T_joint: FloatArray | None = None
-    """The joint solve's answer, also when it was not used (``no-match``): how far the scene
+    """The joint solve's answer, also when it was not used (``no-match``, ``no-gain``): how far
+    the scene
     would have pulled."""
 
     @property
@@ -149,6 +151,11 @@ class SceneOutcome:
             return (
                 f"scene stage: the image's edges do not show the scan's depth edges ({share}): "
                 "the result is the objects' alone"
+            )
+        if self.status == "no-gain":
+            return (
+                "scene stage: the joint answer matches fewer sharp depth edges than the "
+                f"objects' result ({share}): the result is the objects' alone"
             )
         return f"scene stage: refined with {len(self.frames)} frames' scene edges: {share}"
 
@@ -551,10 +558,25 @@ def refine_scene(
         converged=converged,
         T_joint=T,
     )
-    if after - chance < sc.min_support or (after - chance) * n_judged < sc.min_matched:
-        out.status, out.T_cam_lidar, out.problem = "no-match", T0, None
+    out.status = gate(before, after, chance, n_judged, cfg)
+    if out.status != "refined":
+        out.T_cam_lidar, out.problem = T0, None
     out.seconds = time.perf_counter() - t0
     return out
+
+
+def gate(before: float, after: float, chance: float, n_judged: int, cfg: CalibrationConfig) -> str:
+    """Whether the joint answer is used: ``no-match`` when its share of sharp depth edges on
+    an image edge (``after``) beats ``chance`` by less than ``scene.min_support`` or by fewer
+    than ``scene.min_matched`` edges (of ``n_judged``); ``no-gain`` when it matches fewer than
+    the objects' result did (``before``: the scene found no better alignment, and moved
+    anyway); else ``refined``."""
+    sc = cfg.scene
+    if after - chance < sc.min_support or (after - chance) * n_judged < sc.min_matched:
+        return "no-match"
+    if after < before:
+        return "no-gain"
+    return "refined"
 
 
 def _density(per_frame: list[ImageEdges]) -> float:

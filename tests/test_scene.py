@@ -188,6 +188,17 @@ def test_a_turned_edge_looks_up_its_old_bins_table():
     assert np.array_equal(_table_bins(b, {0, 3}), [0, 0, 0, 3, 3])
     # no table within one bin: its own (a placeholder, no pull)
     assert np.array_equal(_table_bins(np.array([3]), {0}), [3])
+    from icpnp.camera import Camera
+
+    e = image_edges(_step_image(), blur_px=1.0)
+    tables, lines = stack_lines([e], [{0}])
+    cam = Camera(200, 120, np.array([[100.0, 0, 100.0], [0, 100.0, 60.0], [0, 0, 1]]))
+    term = SceneEdgeTerm(
+        np.zeros((2, 3)), np.array([0, 3]), tables, cam, 1.0, 3.0, 1.0, 0, lines=lines
+    )
+    d, g = term.lookup(np.array([[150.0, 60.0], [150.0, 60.0]]), np.array([0, 3]))
+    assert abs(d[0] - 50.5) < 1.0 and abs(g[0, 0] - 1.0) < 1e-6  # its table's distance
+    assert d[1] == MAX_DISTANCE_PX and not g[1].any()  # a placeholder: no pull
 
 
 def test_a_flat_image_has_no_edges():
@@ -306,6 +317,29 @@ def test_the_result_does_not_depend_on_the_threads():
     # differently (1e-13 m here)
     assert np.allclose(a.T_cam_lidar, b.T_cam_lidar, rtol=0, atol=1e-9)
     assert a.levels == b.levels
+
+
+def test_an_error_in_a_frames_tables_drops_the_queued_levels(monkeypatch):
+    import time
+
+    import icpnp.scene.refine as refine
+
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("broken tables")
+        time.sleep(0.2)
+        raise RuntimeError("a later one")
+
+    monkeypatch.setattr(refine, "frame_tables", broken)
+    s = sim("street", 4, images=True, texture="noise")
+    cfg = override(CalibrationConfig(), {"scene.threads": 2})
+    obs, res = _objects_result(s, cfg)
+    with pytest.raises(RuntimeError, match="broken tables"):
+        refine_scene(s.dataset, obs, res.T_cam_lidar, cfg)
+    assert len(calls) < 2 * len(cfg.scene.blur_px)  # 2 frames x 4 levels were queued
 
 
 def test_scene_threads_follow_the_config_then_omp(monkeypatch):

@@ -55,7 +55,7 @@ def scene_pictures(
     """The frame's scene pictures, or None when there is nothing to draw (no image, the scene
     stage did not run, or the scan has no depth edge in view)."""
     from icpnp.scene.image import image_edges, stack_frames
-    from icpnp.scene.refine import frame_edges, image_circle, scene_terms
+    from icpnp.scene.refine import frame_bins, frame_edges, image_circle, scene_terms
 
     scene = result.scene or {}
     if frame.image is None or "objects_only" not in scene:
@@ -69,11 +69,12 @@ def scene_pictures(
         return None
     valid = image_circle(cam)
     finest = image_edges(frame.image, min(cfg.scene.blur_px), valid=valid)
-    packed = stack_frames([finest])
+    bins = frame_bins(fe, cam, T_objects) | frame_bins(fe, cam, result.T_cam_lidar)
+    packed = stack_frames([finest], [bins])
     scale = display_scale(cam, max_width_px)
     panels, shares = [], []
     for T, what in ((T_objects, "objects only"), (result.T_cam_lidar, "with the scene stage")):
-        term = scene_terms([fe], packed, cam, T, cfg, 1, 3.0)[0]
+        term = scene_terms([fe], packed, cam, T, cfg, 1, 3.0, packed_bins=[bins])[0]
         d, ok = term.distances(T)
         matched = ok & (d <= cfg.scene.match_px)
         share = float(matched.sum()) / max(len(d), 1)

@@ -33,6 +33,11 @@ FloatArray = NDArray[np.float64]
 
 SCENE = 4
 """Term code of the scene rows (after :data:`~icpnp.residuals.base.MISS`)."""
+NO_EDGE_PX = 64.0
+"""The distance of a point with no image edge of its orientation near it (the tables' cap), and
+of a point whose table was not made (a placeholder): no pull either way."""
+PLACEHOLDER_SIZE = 2
+"""Tables of this width or less are placeholders (an orientation the frame does not look up)."""
 LINE_REACH_PX = 3.0
 """Points this close to an edge (table pixels) are measured to its line (see
 :class:`SceneEdgeTerm`); farther ones to the nearest edge pixel."""
@@ -82,6 +87,11 @@ class SceneEdgeTerm:
         d, g, _ = self.tables.lookup(q, table)
         if self.lines is not None and len(q):
             self._to_lines(q, table, d, g)
+        if len(q):
+            # a placeholder is no image: its "off the image" continuation would pull the point
+            none = self.tables.width[table] <= PLACEHOLDER_SIZE
+            if none.any():
+                d[none], g[none] = NO_EDGE_PX, 0.0
         return (d, g) if k == 1 else (d * k, g)
 
     def _to_lines(

@@ -18,13 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.matching import FieldStack
+from icpnp.residuals.scene import NO_EDGE_PX, PLACEHOLDER_SIZE
 
 FloatArray = NDArray[np.float64]
 
 N_ORIENTATIONS = 6
 """Orientation bins of the edge normal over 180 degrees (30 degrees each; a table takes its own
 bin and both neighbours: +-45 degrees)."""
-MAX_DISTANCE_PX = 64.0
+MAX_DISTANCE_PX = NO_EDGE_PX
 """Distances are capped here (a point that far from every edge has no useful pull)."""
 
 
@@ -116,7 +117,7 @@ class ImageEdges:
                 # labels number the zero (edge) pixels from 1 in raster order
                 labels = np.asarray(lab, np.int64 if lab.dtype != np.int32 else np.int32)
                 labels -= 1
-                np.take(sel.astype(np.int32), labels, out=idx_out)
+                np.take(sel.astype(np.int32), labels, out=idx_out, mode="clip")
             np.minimum(d, MAX_DISTANCE_PX, out=d)
         return tables
 
@@ -125,7 +126,8 @@ def table_shapes(map_shape: tuple[int, ...], bins: set[int] | None) -> list[tupl
     """Per orientation bin, the shape of its table for an edge map of ``map_shape``: the map's
     for the bins in ``bins`` (all when None), 2 x 2 for the others (never looked up)."""
     h, w = int(map_shape[0]), int(map_shape[1])
-    return [(h, w) if bins is None or k in bins else (2, 2) for k in range(N_ORIENTATIONS)]
+    none = (PLACEHOLDER_SIZE, PLACEHOLDER_SIZE)
+    return [(h, w) if bins is None or k in bins else none for k in range(N_ORIENTATIONS)]
 
 
 def map_shape(image_shape: tuple[int, ...], scale: int) -> tuple[int, int]:
@@ -231,7 +233,7 @@ def _subpixel(
     on both and Canny keeps the first: half a pixel off, always the same way, without this."""
     g = np.stack([gx, gy], axis=1)
     n = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-    m = mag.astype(np.float32)
+    m = mag.astype(np.float32, copy=False)
 
     h, w = m.shape
 
@@ -313,6 +315,8 @@ class TableStack:
     def finish(self, frames: list[FrameTables]) -> tuple[FieldStack, EdgeLines]:
         """The stack and its :class:`EdgeLines` once every frame's tables are written."""
         frames = sorted(frames, key=lambda f: f.frame)
+        if [f.frame for f in frames] != list(range(len(self.bins))):
+            raise ValueError("TableStack.finish needs every frame's tables")
         counts = [len(f.edges.points_uv) if f.edges.points_uv is not None else 0 for f in frames]
         start = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
         z = np.zeros((0, 2), np.float32)

@@ -289,9 +289,12 @@ class _Inline:
         job: Future[R] = Future()
         try:
             job.set_result(fn(*args))
-        except BaseException as exc:  # re-raised by result(), as a pool's job would
+        except Exception as exc:  # re-raised by result(), as a pool's job would
             job.set_exception(exc)
         return job
+
+    def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+        return None
 
     def map(self, fn: Callable[[A], R], items: Iterable[A]) -> Iterator[R]:
         return (fn(x) for x in items)
@@ -496,44 +499,49 @@ def refine_scene(
         pending: list[tuple[TableStack, list[Future[FrameTables]]] | None] = (
             [level(b) for b in sc.blur_px] if threads > 1 else [None] * len(sc.blur_px)
         )
-        for i, blur in enumerate(sc.blur_px):
-            stack, jobs = pending[i] or level(blur)
-            pending[i] = None  # the stack lives on in this level's terms only
-            per_frame = [job.result() for job in jobs]
-            scale = 2.0 * blur + 1.0
-            packed = stack.finish(per_frame)
-            terms = scene_terms(
-                frames,
-                packed,
-                camera,
-                T,
-                cfg,
-                len(observations),
-                scale,
-                pyramid_scale(blur),
-                list(bins),
-            )
-            problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
-            # the finest level may take twice as many: its convergence is the result's
-            finest = i == len(sc.blur_px) - 1
-            lm = levenberg_marquardt(
-                problem,
-                T,
-                robust,
-                sc.iterations * (2 if finest else 1),
-                cfg.solver,
-            )
-            T = lm.T_cam_lidar
-            converged = bool(lm.converged)
-            levels.append(
-                {
-                    "blur_px": blur,
-                    "iterations": lm.iterations,
-                    "evaluations": lm.evaluations,
-                    "converged": converged,
-                    "edge_density": _density([p.edges for p in per_frame]),
-                }
-            )
+        try:
+            for i, blur in enumerate(sc.blur_px):
+                stack, jobs = pending[i] or level(blur)
+                pending[i] = None  # the stack lives on in this level's terms only
+                per_frame = [job.result() for job in jobs]
+                scale = 2.0 * blur + 1.0
+                packed = stack.finish(per_frame)
+                terms = scene_terms(
+                    frames,
+                    packed,
+                    camera,
+                    T,
+                    cfg,
+                    len(observations),
+                    scale,
+                    pyramid_scale(blur),
+                    list(bins),
+                )
+                problem = JointProblem(model.problem(T, mask_dilation_px=mask_dilation_px), terms)
+                # the finest level may take twice as many: its convergence is the result's
+                finest = i == len(sc.blur_px) - 1
+                lm = levenberg_marquardt(
+                    problem,
+                    T,
+                    robust,
+                    sc.iterations * (2 if finest else 1),
+                    cfg.solver,
+                )
+                T = lm.T_cam_lidar
+                converged = bool(lm.converged)
+                levels.append(
+                    {
+                        "blur_px": blur,
+                        "iterations": lm.iterations,
+                        "evaluations": lm.evaluations,
+                        "converged": converged,
+                        "edge_density": _density([p.edges for p in per_frame]),
+                    }
+                )
+        except BaseException:
+            # the levels still queued are of no use now: drop them, not wait for them
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
     # the finest level's tables judge the match (the same ones for the objects' result), on
     # the sharp edges (all of them when none is)
     only: list[NDArray[np.bool_]] | None = sharp(terms, sc.match_px)

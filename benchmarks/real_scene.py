@@ -35,12 +35,9 @@ from icpnp.calibrate import solve
 from icpnp.config import CalibrationConfig
 from icpnp.errors import IcpnpError
 from icpnp.geometry import perturb_T_cam_lidar, pose_error
-from icpnp.methods.lm import fine_kernel, levenberg_marquardt
 from icpnp.observations import Observation, make_observation
-from icpnp.residuals.scene import JointProblem
 from icpnp.scene import refine_scene
-from icpnp.scene.image import image_edges, pyramid_scale, stack_frames
-from icpnp.scene.refine import frame_edges, scene_terms
+from icpnp.scene.refine import scene_alone
 from icpnp.silhouette import ScanGeometry
 
 
@@ -71,37 +68,7 @@ def observations(ds: Any, cfg: CalibrationConfig) -> list[Observation]:
 
 def scene_only(ds: Any, obs: list[Observation], cfg: CalibrationConfig) -> np.ndarray:
     """The scene rows alone, coarse to fine, from the reference."""
-    T = ds.T_cam_lidar_reference
-    own: dict[str, list[np.ndarray]] = {}
-    for o in obs:
-        own.setdefault(o.frame, []).append(o.points_lidar)
-    frames = [
-        fe
-        for f in ds.frames
-        if (fe := frame_edges(f, ds.camera, T, cfg, own.get(f.stem, []))) is not None
-        and len(fe.edges)
-    ]
-    for blur in cfg.scene.blur_px:
-        per = [image_edges(f.image, blur, scale=pyramid_scale(blur)) for f in frames]
-        terms = scene_terms(
-            frames,
-            stack_frames(per),
-            ds.camera,
-            T,
-            cfg,
-            len(obs),
-            2 * blur + 1,
-            pyramid_scale(blur),
-        )
-        lm = levenberg_marquardt(
-            JointProblem(None, terms),
-            T,
-            fine_kernel(cfg.objective),
-            cfg.scene.iterations,
-            cfg.solver,
-        )
-        T = lm.T_cam_lidar
-    return T
+    return scene_alone(ds, obs, ds.T_cam_lidar_reference, cfg)
 
 
 def err(T: np.ndarray, T_ref: np.ndarray) -> str:

@@ -303,13 +303,10 @@ def picture(out: Path, seed: int = 3) -> None:
     )
 
 
-def scene_alone(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+def scene_alone_trial(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     """Where the scene rows' own minimum lies: the scene rows alone (no object rows, no gate),
-    solved coarse to fine from the true extrinsic, as the stage's levels solve them."""
-    from icpnp.methods.lm import fine_kernel, levenberg_marquardt
-    from icpnp.residuals.scene import JointProblem
-    from icpnp.scene.image import image_edges, pyramid_scale, stack_frames
-    from icpnp.scene.refine import frame_edges, scene_terms
+    solved from the true extrinsic (:func:`icpnp.scene.refine.scene_alone`)."""
+    from icpnp.scene.refine import scene_alone
 
     case, texture, seed, settings = args
     name, overrides = CASES[case]
@@ -320,45 +317,22 @@ def scene_alone(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
         obs = truth_observations(s)
     except IcpnpError as exc:
         return row | {"skipped": str(exc)}
-    ds, T = s.dataset, s.T_cam_lidar_true.copy()
-    own: dict[str, list[np.ndarray]] = {}
-    for o in obs:
-        own.setdefault(o.frame, []).append(o.points_lidar)
-    frames = [
-        fe
-        for f in ds.frames
-        if (fe := frame_edges(f, ds.camera, T, cfg, own.get(f.stem, []))) is not None
-        and len(fe.edges)
-    ]
-    for i, blur in enumerate(cfg.scene.blur_px):
-        k = pyramid_scale(blur)
-        packed = stack_frames([image_edges(f.image, blur, scale=k) for f in frames])
-        terms = scene_terms(frames, packed, ds.camera, T, cfg, len(obs), 2 * blur + 1, k)
-        finest = i == len(cfg.scene.blur_px) - 1
-        lm = levenberg_marquardt(
-            JointProblem(None, terms),
-            T,
-            fine_kernel(cfg.objective),
-            cfg.scene.iterations * (2 if finest else 1),
-            cfg.solver,
-        )
-        T = lm.T_cam_lidar
+    T = scene_alone(s.dataset, obs, s.T_cam_lidar_true, cfg)
     e = pose_error(T, s.T_cam_lidar_true)
     return row | {
         "rotation_deg": e.rotation_deg,
         "translation_m": e.translation_m,
         "rpy_deg": list(map(float, e.rpy_deg)),
         "xyz_m": list(map(float, e.translation_xyz_m)),
-        "edges": sum(len(f.edges) for f in frames),
     }
 
 
 def print_scene_alone(rows: list[dict[str, Any]]) -> None:
     print(
         "| case | texture | trials | scene rows alone, from the truth: median | "
-        "median abs roll / pitch / yaw | median abs x / y / z (lidar axes) | edges (median) |"
+        "median abs roll / pitch / yaw | median abs x / y / z (lidar axes) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     keys = dict.fromkeys((r["case"], r["texture"]) for r in rows)
     for case, texture in keys:
         rs = [r for r in rows if (r["case"], r["texture"]) == (case, texture) and "rpy_deg" in r]
@@ -371,8 +345,7 @@ def print_scene_alone(rows: list[dict[str, Any]]) -> None:
             f"| {np.median([r['rotation_deg'] for r in rs]):.3f}° / "
             f"{100 * np.median([r['translation_m'] for r in rs]):.2f} cm "
             f"| {rpy[0]:.3f}° / {rpy[1]:.3f}° / {rpy[2]:.3f}° "
-            f"| {xyz[0]:.2f} / {xyz[1]:.2f} / {xyz[2]:.2f} cm "
-            f"| {np.median([r['edges'] for r in rs]):.0f} |"
+            f"| {xyz[0]:.2f} / {xyz[1]:.2f} / {xyz[2]:.2f} cm |"
         )
 
 
@@ -406,7 +379,7 @@ def main() -> None:
     jobs = [
         (c, t, s, settings) for c in args.cases for t in args.textures for s in range(args.seeds)
     ]
-    trial = scene_alone if args.scene_alone else run_trial
+    trial = scene_alone_trial if args.scene_alone else run_trial
     if args.jobs > 1:
         with mp.Pool(args.jobs) as pool:
             rows = pool.map(trial, jobs)

@@ -50,9 +50,11 @@ from icpnp.scene.image import (
     ImageEdges,
     TableStack,
     frame_tables,
+    image_edges,
     map_shape,
     orientation_bin,
     pyramid_scale,
+    stack_frames,
 )
 from icpnp.silhouette import ScanGeometry
 from icpnp.verdict import INFO, WARN, Check
@@ -571,6 +573,45 @@ def refine_scene(
         out.T_cam_lidar, out.problem = T0, None
     out.seconds = time.perf_counter() - t0
     return out
+
+
+def scene_alone(
+    dataset: Dataset,
+    observations: list[Observation],
+    T_start: FloatArray,
+    cfg: CalibrationConfig,
+) -> FloatArray:
+    """The scene rows alone (no object rows, no gate), solved coarse to fine from T_start as the
+    stage's levels solve them: where the scene's own minimum lies (a diagnostic; the
+    observations' points are left out of the depth edges, as in the stage)."""
+    T = np.asarray(T_start, float).copy()
+    own: dict[str, list[FloatArray]] = {}
+    for o in observations:
+        own.setdefault(o.frame, []).append(o.points_lidar)
+    frames = [
+        fe
+        for f in dataset.frames
+        if (fe := frame_edges(f, dataset.camera, T, cfg, own.get(f.stem, []))) is not None
+        and len(fe.edges)
+    ]
+    if not frames:
+        return T
+    levels = cfg.scene.blur_px
+    for i, blur in enumerate(levels):
+        k = pyramid_scale(blur)
+        packed = stack_frames([image_edges(f.image, blur, scale=k) for f in frames])
+        terms = scene_terms(
+            frames, packed, dataset.camera, T, cfg, len(observations), 2 * blur + 1, k
+        )
+        lm = levenberg_marquardt(
+            JointProblem(None, terms),
+            T,
+            fine_kernel(cfg.objective),
+            cfg.scene.iterations * (2 if i == len(levels) - 1 else 1),
+            cfg.solver,
+        )
+        T = lm.T_cam_lidar
+    return T
 
 
 def gate(before: float, after: float, chance: float, n_judged: int, cfg: CalibrationConfig) -> str:

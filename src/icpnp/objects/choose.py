@@ -230,22 +230,36 @@ def _polish(
     if len(best_q) == 0 or best_q.mean() <= 0.0:
         return T
     centre = invert_T(T)[:3, 3]
+    # the ascent comes back to rotations it has judged (the turn undoing the last one taken;
+    # two half steps along an axis where a whole one was tried): each is judged once
+    known: dict[bytes, FloatArray] = {_key(T[:3, :3]): best_q}
     spent = 1
     for step in steps_deg:
+        turns = [
+            Rotation.from_rotvec(np.radians(step) * sign * np.eye(3)[axis]).as_matrix()
+            for axis, sign in itertools.product(range(3), (1.0, -1.0))
+        ]
         improved = True
         while improved and spent < POLISH_EVALUATIONS:
             improved = False
-            for axis, sign in itertools.product(range(3), (1.0, -1.0)):
-                turn = Rotation.from_rotvec(np.radians(step) * sign * np.eye(3)[axis]).as_matrix()
+            for turn in turns:
                 R = turn @ best_T[:3, :3]
                 cand = make_T(R, -R @ centre)
-                q = quality(cand)
+                key = _key(R)
+                if key not in known:
+                    known[key] = quality(cand)
+                q = known[key]
                 spent += 1
                 kept = bool(np.all(q[best_q >= floor] >= floor))
                 if kept and q.mean() > best_q.mean() + 1e-4:
                     best_T, best_q, improved = cand, q, True
                     break
     return best_T
+
+
+def _key(R: FloatArray) -> bytes:
+    """A rotation's identity for :func:`_polish`'s memory (rounded far below any step)."""
+    return (np.round(R, 9) + 0.0).tobytes()  # + 0.0: no -0.0
 
 
 def _as_boxes(masks: list[MaskView], on: bool) -> None:

@@ -133,13 +133,25 @@ def overlap(
     in_roi = ok & (u >= x0) & (u <= x1) & (v >= y0) & (v <= y1)
     hit = np.zeros(len(p), bool)
     hit[in_roi] = target.near[v[in_roi] - y0, u[in_roi] - x0]
-    hit |= ok & _beyond_touched_border(u, v, target)
+    if any(t is not None for t in target.touched):
+        hit |= ok & _beyond_touched_border(u, v, target)
     if target.is_box:
         coverage = _box_iou(uv[ok], target)
     else:
         coverage = _coverage(v[in_roi] - y0, u[in_roi] - x0, target)
-    depth = float(np.median(pc[hit, 2])) if hit.any() else float("inf")
-    return Overlap(float(hit.mean()), coverage, depth)
+    n_hit = int(np.count_nonzero(hit))
+    depth = _median(pc[hit, 2]) if n_hit else float("inf")
+    return Overlap(n_hit / len(p), coverage, depth)
+
+
+def _median(x: FloatArray) -> float:
+    """np.median of a non-empty 1D array, without its generic overhead (the same number)."""
+    n = len(x)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float(np.mean(part[k - 1 : k + 1]))
 
 
 BOX_QUANTILE = 0.01

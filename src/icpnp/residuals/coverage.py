@@ -29,6 +29,12 @@ FloatArray = NDArray[np.float64]
 
 OUTLINE_STEP_PX = 2.0
 """Spacing of the outline samples along each mask's outline."""
+CLIP_PX = 1e7
+"""Projections are clipped to this (a point far behind the image plane projects anywhere)."""
+GROUP_SPACING_PX = 1e8
+"""Spacing of the observations' cells in the nearest-point tree: farther than any two
+clipped projections of one observation can be apart (2.9e7 px), so no sample's nearest point
+is another observation's; small enough that 64 x 64 cells keep 1e-6 px of precision."""
 SIGMA_FACTOR = 3.0
 """The term's sigma, in units of the mask's outline noise (the pairing's bias is a few px)."""
 
@@ -65,6 +71,7 @@ class CoverageTerm:
             if used
             else np.zeros(0, np.int64)
         )
+        self._outline_in_cells = self._outline + self._group_shift(self._outline_obs)
         # each outline sample's row weight: sqrt(weight * silhouette size / outline size) / sigma
         self._w = (
             np.concatenate(
@@ -110,21 +117,20 @@ class CoverageTerm:
         self, uv: FloatArray, vi: NDArray[np.int64], ok: NDArray[np.bool_]
     ) -> NDArray[np.int64]:
         """For each outline sample ``ok``, the index of its observation's nearest projected
-        point among ``vi``: one 2-D tree per observation (unbalanced: built in half the time,
-        queried as fast; a 3-D tree over all observations kept apart by an offset is slower to
-        build and to query)."""
-        m, mo = self._outline[ok], self._outline_obs[ok]
-        j = np.empty(len(m), np.int64)
-        o = self.obs_index[vi]
-        order = np.argsort(o, kind="stable")
-        bounds = np.searchsorted(o[order], np.arange(len(self.obs) + 1))
-        for k in np.unique(mo):
-            pts = vi[order[bounds[k] : bounds[k + 1]]]
-            q = mo == k
-            tree = cKDTree(np.clip(uv[pts], -1e7, 1e7), balanced_tree=False)
-            _, nn = tree.query(m[q])
-            j[q] = pts[nn]
-        return j
+        point among ``vi``: one 2-D tree (unbalanced: built in half the time, queried as fast)
+        of every observation's projections, each observation's moved to its own cell of a
+        grid far apart (``GROUP_SPACING_PX``), so that a sample's nearest point is its own
+        observation's (one tree and one query instead of one per observation: 20% less time
+        on 8 observations; a 3-D tree with the observation as the third axis is slower)."""
+        shift = self._group_shift(self.obs_index[vi])
+        tree = cKDTree(np.clip(uv[vi], -CLIP_PX, CLIP_PX) + shift, balanced_tree=False)
+        _, nn = tree.query(self._outline_in_cells[ok])
+        return vi[nn]
+
+    @staticmethod
+    def _group_shift(obs: NDArray[np.int64]) -> FloatArray:
+        """Each observation's offset: cell (k mod 64, k div 64) of a grid GROUP_SPACING_PX apart."""
+        return GROUP_SPACING_PX * np.stack([obs % 64, obs // 64], axis=1).astype(float)
 
     def rows(self, s: FieldSample, jacobian: bool) -> Rows:
         """Each outline sample paired with its observation's nearest projection (a KD-tree of

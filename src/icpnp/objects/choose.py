@@ -27,7 +27,7 @@ the finer cues:
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -127,7 +127,12 @@ def _table(
     R = T[:3, :3]
     out = []
     # every cluster's bearing in the camera, once per frame (the same numbers as one by one)
-    turned = {f: np.array([c.bearing for c in cs]) @ R.T for f, cs in candidates.items() if len(cs)}
+    frames = {m.summary.frame for m in masks}
+    turned = {
+        f: np.array([c.bearing for c in cs]) @ R.T
+        for f, cs in candidates.items()
+        if len(cs) and f in frames
+    }
     for m in masks:
         s = m.summary
         rows = []
@@ -200,38 +205,74 @@ POLISHED = 3
 are polished."""
 POLISH_STEPS_DEG = (4.0, 2.0, 1.0, 0.5)
 """Rotation steps of :func:`_polish`, coarse to fine."""
-POLISH_POINTS = 250
-"""Points per cluster while polishing (the full clusters decide afterwards)."""
 POLISH_EVALUATIONS = 60
-"""Most overlap evaluations :func:`_polish` spends on one hypothesis."""
+"""Most turns :func:`_polish` tries on one hypothesis."""
+POLISH_GAIN = 1e-4
+"""A turn is taken when it raises the mean overlap by more than this."""
 
 
 CLOSE_POLISH_STEPS_DEG = (1.0, 0.5)
 """The steps of :func:`_polish` when the guess is close (``extraction.close_guess``)."""
 
 
+Parts = Callable[[FloatArray], Iterator[tuple[NDArray[np.int64], FloatArray]]]
+"""Under an extrinsic, each frame's masks (their indices) with their overlaps, frame by frame
+(the masks of a frame share its clusters, so a frame is the unit of judging)."""
+
+
+def _whole(parts: Parts, T: FloatArray, n: int) -> FloatArray:
+    """Every mask's overlap under T."""
+    q = np.zeros(n)
+    for idx, scores in parts(T):
+        q[idx] = scores
+    return q
+
+
+def _judge(parts: Parts, T: FloatArray, best_q: FloatArray, floor: float) -> FloatArray | None:
+    """Every mask's overlap under T, or None as soon as the frames judged show that T cannot
+    be taken over ``best_q`` (see :func:`_polish`): a mask that had ``floor`` falls below it,
+    or the mean cannot pass the best's even if every mask left overlaps fully (overlaps are at
+    most 1). The rest of the frames are then not projected: most turns tried are refused."""
+    n = len(best_q)
+    need = n * (float(best_q.mean()) + POLISH_GAIN) - 1e-9  # below this: surely not taken
+    guarded = best_q >= floor
+    q = np.zeros(n)
+    total, left = 0.0, n
+    for idx, scores in parts(T):
+        q[idx] = scores
+        if np.any(scores[guarded[idx]] < floor):
+            return None
+        total += float(scores.sum())
+        left -= len(idx)
+        if total + left < need:
+            return None
+    return q
+
+
 def _polish(
     T: FloatArray,
-    quality: Callable[[FloatArray], FloatArray],
+    parts: Parts,
+    n_masks: int,
     floor: float,
     steps_deg: Sequence[float] = POLISH_STEPS_DEG,
 ) -> FloatArray:
     """Turn a hypothesis about the camera's own axes, keeping its centre, while the mean
-    overlap grows without losing a mask (coordinate ascent, 4 to 0.5 degree steps; ``quality``
-    gives each mask's overlap: a turn is taken when it raises the mean and leaves every mask
-    that had ``floor`` or more at ``floor`` or more, so that it never gives up one mask's
-    cluster to raise the others'). A guess that is a few degrees off (KITTI-360's nominal
-    axes: 5 deg of pitch, the camera 0.8 m ahead of the lidar) projects the objects 50-90 px
-    from their masks; a few steps bring them onto them. A hypothesis under which no cluster
-    overlaps any mask is left as it is."""
+    overlap grows without losing a mask (coordinate ascent, 4 to 0.5 degree steps; ``parts``
+    gives each frame's masks' overlaps: a turn is taken when it raises the mean and leaves
+    every mask that had ``floor`` or more at ``floor`` or more, so that it never gives up one
+    mask's cluster to raise the others'). A guess that is a few degrees off (KITTI-360's
+    nominal axes: 5 deg of pitch, the camera 0.8 m ahead of the lidar) projects the objects
+    50-90 px from their masks; a few steps bring them onto them. A hypothesis under which no
+    cluster overlaps any mask is left as it is."""
     from scipy.spatial.transform import Rotation
 
-    best_T, best_q = T, quality(T)
-    if len(best_q) == 0 or best_q.mean() <= 0.0:
+    best_T, best_q = T, _whole(parts, T, n_masks)
+    if n_masks == 0 or best_q.mean() <= 0.0:
         return T
     centre = invert_T(T)[:3, 3]
     # the ascent comes back to rotations it has judged (the turn undoing the last one taken;
-    # two half steps along an axis where a whole one was tried): each is judged once
+    # two half steps along an axis where a whole one was tried): each is judged in full once
+    # (a turn refused early is judged again against the best of its time)
     known: dict[bytes, FloatArray] = {_key(T[:3, :3]): best_q}
     spent = 1
     for step in steps_deg:
@@ -246,12 +287,16 @@ def _polish(
                 R = turn @ best_T[:3, :3]
                 cand = make_T(R, -R @ centre)
                 key = _key(R)
-                if key not in known:
-                    known[key] = quality(cand)
-                q = known[key]
+                q = known.get(key)
+                if q is None:
+                    q = _judge(parts, cand, best_q, floor)
+                    if q is not None:
+                        known[key] = q
                 spent += 1
+                if q is None:
+                    continue
                 kept = bool(np.all(q[best_q >= floor] >= floor))
-                if kept and q.mean() > best_q.mean() + 1e-4:
+                if kept and q.mean() > best_q.mean() + POLISH_GAIN:
                     best_T, best_q, improved = cand, q, True
                     break
     return best_T
@@ -355,11 +400,19 @@ def choose(
         pick = _assign(masks, table)
         return [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)], table
 
-    def overlaps(T: FloatArray) -> FloatArray:
-        scores = np.asarray(_scores(T)[0], dtype=float)
-        if segmentation:  # what lies above the overlap a stray cluster gets by chance
-            return np.maximum(scores - SEGMENT_CHANCE_OVERLAP, 0.0)
-        return scores
+    groups: dict[str, list[int]] = {}
+    for i, m in enumerate(masks):
+        groups.setdefault(m.summary.frame, []).append(i)
+    by_frame = [(np.array(idx, np.int64), [masks[i] for i in idx]) for idx in groups.values()]
+
+    def overlaps(T: FloatArray) -> Iterator[tuple[NDArray[np.int64], FloatArray]]:
+        for idx, views in by_frame:  # _scores frame by frame (the assignment is per frame)
+            table = _table(views, candidates, camera, T, points, spacing_rad)
+            pick = _assign(views, table)
+            scores = np.array([table[k][j][0].score if j >= 0 else 0.0 for k, j in enumerate(pick)])
+            if segmentation:  # what lies above the overlap a stray cluster gets by chance
+                scores = np.maximum(scores - SEGMENT_CHANCE_OVERLAP, 0.0)
+            yield idx, scores
 
     alternatives = association.alternatives if association is not None else []
     starts = hypotheses(guesses, R_b, centre, alternatives)
@@ -377,11 +430,11 @@ def choose(
             # have beyond chance is taken; coarse to fine (each return drawn as a wide disc
             # first), so that a guess some degrees off finds the objects
             _as_boxes(masks, True)
-            T = _polish(T0, overlaps, np.inf)
+            T = _polish(T0, overlaps, len(masks), np.inf)
             _as_boxes(masks, False)
-            T = _polish(T, overlaps, np.inf)
+            T = _polish(T, overlaps, len(masks), np.inf)
         else:
-            T = _polish(T0, overlaps, cfg.min_overlap, steps)
+            T = _polish(T0, overlaps, len(masks), cfg.min_overlap, steps)
         _, quality, table = evaluate(T)
         if best is None or quality > best[0]:
             best = (quality, name, table)

@@ -26,6 +26,7 @@ from numpy.polynomial import Polynomial
 from numpy.typing import ArrayLike, NDArray
 
 from icpnp.errors import ConfigError
+from icpnp.geometry import finite_rows
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -309,7 +310,7 @@ class Camera:
         if self.is_pinhole:
             return self._project_pinhole(p, jacobian)
         z = p[:, 2]
-        valid = np.isfinite(p).all(axis=1) & (z > MIN_DEPTH_M)
+        valid = finite_rows(p) & (z > MIN_DEPTH_M)
         zs = np.where(valid, z, 1.0)
         xy = p[:, :2] / zs[:, None]
         r = np.hypot(xy[:, 0], xy[:, 1])
@@ -343,7 +344,7 @@ class Camera:
         general path spends most of its time on the distortion's bookkeeping)."""
         n = len(p)
         z = p[:, 2]
-        valid = np.isfinite(p).all(axis=1) & (z > MIN_DEPTH_M)
+        valid = finite_rows(p) & (z > MIN_DEPTH_M)
         inv_z = 1.0 / np.where(valid, z, 1.0)
         x = np.where(valid, p[:, 0] * inv_z, 0.0)
         y = np.where(valid, p[:, 1] * inv_z, 0.0)

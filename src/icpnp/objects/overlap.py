@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icpnp.camera import Camera
-from icpnp.geometry import transform_points
+from icpnp.geometry import finite_rows, transform_points
 
 FloatArray = NDArray[np.float64]
 
@@ -123,7 +123,7 @@ def overlap(
         return NO_OVERLAP
     pc = transform_points(T_cam_lidar, p)
     uv, ok = camera.project(pc)
-    ok &= np.isfinite(uv).all(axis=1)
+    ok &= finite_rows(uv)
     if not ok.any():
         return NO_OVERLAP
     uv = np.where(ok[:, None], uv, -1e6)  # no pixel (behind the camera): far off the image

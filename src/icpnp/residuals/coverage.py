@@ -117,13 +117,19 @@ class CoverageTerm:
         self, uv: FloatArray, vi: NDArray[np.int64], ok: NDArray[np.bool_]
     ) -> NDArray[np.int64]:
         """For each outline sample ``ok``, the index of its observation's nearest projected
-        point among ``vi``: one 2-D tree (unbalanced: built in half the time, queried as fast)
-        of every observation's projections, each observation's moved to its own cell of a
-        grid far apart (``GROUP_SPACING_PX``), so that a sample's nearest point is its own
-        observation's (one tree and one query instead of one per observation: 20% less time
-        on 8 observations; a 3-D tree with the observation as the third axis is slower)."""
+        point among ``vi``. One 2-D tree of every observation's projections, each observation's
+        moved to its own cell of a grid far apart (``GROUP_SPACING_PX``), so that a sample's
+        nearest point is its own observation's: one build and one query instead of one per
+        observation (20% less time on 8 observations; a 3-D tree with the observation as the
+        third axis is slower). Unbalanced, not compacted, 32 points a leaf: built in a third
+        less time than balanced, queried as fast."""
         shift = self._group_shift(self.obs_index[vi])
-        tree = cKDTree(np.clip(uv[vi], -CLIP_PX, CLIP_PX) + shift, balanced_tree=False)
+        tree = cKDTree(
+            np.clip(uv[vi], -CLIP_PX, CLIP_PX) + shift,
+            leafsize=32,
+            balanced_tree=False,
+            compact_nodes=False,
+        )
         _, nn = tree.query(self._outline_in_cells[ok])
         return vi[nn]
 

@@ -2,7 +2,9 @@
 
 The counts are those measured when the guard was written; each test fails when one doubles:
 the residual evaluations (each one projection of every point of a problem) of the solve and of
-the bootstrap, the LM iterations of the solve, and the points one evaluation carries.
+the bootstrap, the LM iterations of the solve, the points one evaluation carries, and the
+cluster-to-mask overlaps the extraction's association computes (233 and 751 since the polish
+judges a turn frame by frame; 274 and 978 before).
 """
 
 from __future__ import annotations
@@ -82,3 +84,31 @@ def test_the_work_of_a_calibration_does_not_double(
         f"{n} {g} (was {m})" for n, g, m in zip(names, got, measured, strict=True) if g >= 2 * m
     ]
     assert not over, "the work doubled: " + ", ".join(over)
+
+
+EXTRACTION_MEASURED = {
+    # scenario: cluster-to-mask overlaps the association computes (extraction from raw scans)
+    "paper": 233,
+    "spread": 751,
+}
+
+
+@pytest.mark.parametrize("scenario", sorted(EXTRACTION_MEASURED))
+def test_the_work_of_the_association_does_not_double(
+    scenario: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from icpnp.objects import choose, extract_objects
+
+    s = sim(scenario, 0)
+    calls = [0]
+    overlap = choose.overlap
+
+    def counted(*a: Any, **kw: Any) -> Any:
+        calls[0] += 1
+        return overlap(*a, **kw)
+
+    monkeypatch.setattr(choose, "overlap", counted)
+    ext = extract_objects(s.dataset, s.T_cam_lidar_init)
+    assert ext.indices, "nothing extracted: the count would mean nothing"
+    measured = EXTRACTION_MEASURED[scenario]
+    assert calls[0] < 2 * measured, f"the work doubled: {calls[0]} overlaps (was {measured})"

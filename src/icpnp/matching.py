@@ -15,6 +15,7 @@ mapping the projected pixel set onto the mask pixel set, before the closest look
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -40,7 +41,6 @@ class MaskField:
         sdf_px: (H, W) float32 signed distance to the outline, pixels: < 0 inside, > 0 outside,
             0 on the outline, which lies half-way between an object pixel centre and a background
             pixel centre.
-        nearest_uv: (H, W, 2) int32 (u, v) of the closest mask pixel of every pixel (itself inside).
         pixels_uv: (M, 2) float64 the mask pixels.
         centroid_uv: (2,) mask centroid; area_px: number of mask pixels.
         cut: (H, W) bool, True within :data:`CUT_MARGIN_PX` of a mask pixel on the image border:
@@ -49,7 +49,6 @@ class MaskField:
 
     mask: NDArray[np.bool_]
     sdf_px: NDArray[np.float32]
-    nearest_uv: NDArray[np.int32]
     pixels_uv: FloatArray
     centroid_uv: FloatArray
     area_px: int
@@ -57,20 +56,19 @@ class MaskField:
 
     @classmethod
     def from_mask(cls, mask: NDArray[np.bool_]) -> MaskField:
-        """Build the tables (exact L2 distance transforms, ~ a few ms for 640x480)."""
+        """Build the tables (exact L2 distance transforms, ~ 2 ms each for 640x480)."""
         m = np.ascontiguousarray(mask, dtype=bool)
         if m.ndim != 2 or not m.any():
             raise CalibrationError("mask is empty")
         if m.all():
             raise CalibrationError("mask covers the whole image: no outline to match")
-        m8 = m.astype(np.uint8)
-        # exact Euclidean distance of outside pixels to the nearest mask pixel, and that pixel
-        # (OpenCV's label output is not exact: ~5% of pixels get a neighbour up to 1 px farther)
-        d_out, idx = distance_transform_edt(~m, return_indices=True)
-        d_in = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        # exact Euclidean distances (OpenCV's precise mask: Felzenszwalb's algorithm, 6x faster
+        # than scipy's at 640x480; the same up to float32 rounding, 1.5e-5 px) of the pixels
+        # outside to the nearest mask pixel, and of those inside to the nearest outside
+        d_out = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d_in = cv2.distanceTransform(m.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         sdf = np.where(m, -(d_in - 0.5), d_out - 0.5).astype(np.float32)
         vv, uu = np.nonzero(m)
-        nearest = np.stack([idx[1], idx[0]], axis=-1).astype(np.int32)
         pixels = np.stack([uu, vv], axis=1).astype(float)
         on_border = np.zeros_like(m)
         on_border[[0, -1], :] = m[[0, -1], :]
@@ -82,7 +80,7 @@ class MaskField:
             cut = d_cut <= CUT_MARGIN_PX
         else:
             cut = np.zeros_like(m)
-        return cls(m, sdf, nearest, pixels, pixels.mean(axis=0), len(pixels), cut)
+        return cls(m, sdf, pixels, pixels.mean(axis=0), len(pixels), cut)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -91,6 +89,15 @@ class MaskField:
     def _clamp(self, uv: FloatArray) -> FloatArray:
         h, w = self.mask.shape
         return np.stack([np.clip(uv[:, 0], 0.0, w - 1.0), np.clip(uv[:, 1], 0.0, h - 1.0)], axis=1)
+
+    @cached_property
+    def nearest_uv(self) -> NDArray[np.int32]:
+        """(H, W, 2) int32 (u, v) of the closest mask pixel of every pixel (itself inside),
+        from an exact Euclidean distance transform's indices (OpenCV's label output is not
+        exact: ~5% of pixels get a neighbour up to 1 px farther). Made on first use: only the
+        paper's Closest methods ask for it, and it is 8 bytes a pixel."""
+        _, idx = distance_transform_edt(~self.mask, return_indices=True)
+        return np.stack([idx[1], idx[0]], axis=-1).astype(np.int32)
 
     def closest_pixel(self, uv_px: FloatArray) -> FloatArray:
         """Closest mask pixel (N, 2) of each pixel (N, 2); pixels off the image use the border."""

@@ -3,8 +3,9 @@
 The counts are those measured when the guard was written; each test fails when one doubles:
 the residual evaluations (each one projection of every point of a problem) of the solve and of
 the bootstrap, the LM iterations of the solve, the points one evaluation carries, and the
-cluster-to-mask overlaps the extraction's association computes (233 and 751 since the polish
-judges a turn frame by frame; 274 and 978 before).
+cluster-to-mask overlaps the extraction's association computes (212 and 681 since the polish
+judges a turn frame by frame and each frame's overlaps under an extrinsic are computed once;
+274 and 978 before).
 """
 
 from __future__ import annotations
@@ -88,8 +89,8 @@ def test_the_work_of_a_calibration_does_not_double(
 
 EXTRACTION_MEASURED = {
     # scenario: cluster-to-mask overlaps the association computes (extraction from raw scans)
-    "paper": 233,
-    "spread": 751,
+    "paper": 212,
+    "spread": 681,
 }
 
 

@@ -120,10 +120,8 @@ def _table(
     T: FloatArray,
     points: dict[str, FloatArray],
     spacing_rad: float,
-    max_points: int | None = None,
 ) -> list[list[tuple[Overlap, Candidate]]]:
-    """Overlap of every nearby cluster with every mask under T, best first (each cluster's
-    points evenly subsampled to ``max_points``, when given: a ranking for the search)."""
+    """Overlap of every nearby cluster with every mask under T, best first."""
     R = T[:3, :3]
     out = []
     # every cluster's bearing in the camera, once per frame (the same numbers as one by one)
@@ -142,10 +140,7 @@ def _table(
         for k, c in enumerate(near):
             if ang[k] > SEARCH_DEG + s.radius_deg:
                 continue
-            idx = c.index
-            if max_points is not None and len(idx) > max_points:
-                idx = idx[:: int(np.ceil(len(idx) / max_points))]
-            ov = overlap(points[s.frame][idx], m.target, camera, T)
+            ov = overlap(points[s.frame][c.index], m.target, camera, T)
             if ov.score > 0:
                 rows.append((ov, c))
         out.append(sorted(_unions(rows), key=lambda r: -r[0].score))
@@ -382,34 +377,46 @@ def choose(
     best: tuple[float, str, list[list[tuple[Overlap, Candidate]]]] | None = None
     centre = association.centre_lidar if association is not None else None
 
-    def evaluate(
-        T: FloatArray, max_points: int | None = None
-    ) -> tuple[float, float, list[list[tuple[Overlap, Candidate]]]]:
-        scores, table = _scores(T, max_points)
-        if not scores:
+    groups: dict[str, list[int]] = {}
+    for i, m in enumerate(masks):
+        groups.setdefault(m.summary.frame, []).append(i)
+    by_frame = [(np.array(idx, np.int64), [masks[i] for i in idx]) for idx in groups.values()]
+    # each frame's overlaps under an extrinsic, computed once: the ranking, the polish's start
+    # and its end, and its turns judged again all ask for extrinsics already judged
+    judged: dict[tuple[bytes, int, bool], tuple[list[list[tuple[Overlap, Candidate]]], FloatArray]]
+    judged = {}
+
+    def frame_table(
+        T: FloatArray, g: int
+    ) -> tuple[list[list[tuple[Overlap, Candidate]]], FloatArray]:
+        """Frame g's masks' overlap rows (best first) and their assigned scores under T."""
+        key = ((np.round(T, 9) + 0.0).tobytes(), g, masks[0].coarse)
+        if key not in judged:
+            views = by_frame[g][1]
+            table = _table(views, candidates, camera, T, points, spacing_rad)
+            pick = _assign(views, table)
+            scores = np.array([table[k][j][0].score if j >= 0 else 0.0 for k, j in enumerate(pick)])
+            judged[key] = (table, scores)
+        return judged[key]
+
+    def evaluate(T: FloatArray) -> tuple[float, float, list[list[tuple[Overlap, Candidate]]]]:
+        table: list[list[tuple[Overlap, Candidate]]] = [[] for _ in masks]
+        scores = np.zeros(len(masks))
+        for g, (idx, _) in enumerate(by_frame):
+            rows, sc = frame_table(T, g)
+            for k, i in enumerate(idx):
+                table[i] = rows[k]
+            scores[idx] = sc
+        if not len(scores):
             return 0.0, 0.0, table
         if segmentation:  # most candidates are no object: judged by its two best covered
             top = np.sort(scores)[::-1][:2]
             return float(np.mean(top)), float(np.mean(top)), table
         return float(np.mean(scores)), float(np.median(scores)), table
 
-    def _scores(
-        T: FloatArray, max_points: int | None = None
-    ) -> tuple[list[float], list[list[tuple[Overlap, Candidate]]]]:
-        table = _table(masks, candidates, camera, T, points, spacing_rad, max_points)
-        pick = _assign(masks, table)
-        return [table[i][j][0].score if j >= 0 else 0.0 for i, j in enumerate(pick)], table
-
-    groups: dict[str, list[int]] = {}
-    for i, m in enumerate(masks):
-        groups.setdefault(m.summary.frame, []).append(i)
-    by_frame = [(np.array(idx, np.int64), [masks[i] for i in idx]) for idx in groups.values()]
-
     def overlaps(T: FloatArray) -> Iterator[tuple[NDArray[np.int64], FloatArray]]:
-        for idx, views in by_frame:  # _scores frame by frame (the assignment is per frame)
-            table = _table(views, candidates, camera, T, points, spacing_rad)
-            pick = _assign(views, table)
-            scores = np.array([table[k][j][0].score if j >= 0 else 0.0 for k, j in enumerate(pick)])
+        for g, (idx, _) in enumerate(by_frame):  # frame by frame (the assignment is per frame)
+            scores = frame_table(T, g)[1]
             if segmentation:  # what lies above the overlap a stray cluster gets by chance
                 scores = np.maximum(scores - SEGMENT_CHANCE_OVERLAP, 0.0)
             yield idx, scores

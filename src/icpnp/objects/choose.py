@@ -265,10 +265,6 @@ def _polish(
     if n_masks == 0 or best_q.mean() <= 0.0:
         return T
     centre = invert_T(T)[:3, 3]
-    # the ascent comes back to rotations it has judged (the turn undoing the last one taken;
-    # two half steps along an axis where a whole one was tried): each is judged in full once
-    # (a turn refused early is judged again against the best of its time)
-    known: dict[bytes, FloatArray] = {_key(T[:3, :3]): best_q}
     spent = 1
     for step in steps_deg:
         turns = [
@@ -281,12 +277,7 @@ def _polish(
             for turn in turns:
                 R = turn @ best_T[:3, :3]
                 cand = make_T(R, -R @ centre)
-                key = _key(R)
-                q = known.get(key)
-                if q is None:
-                    q = _judge(parts, cand, best_q, floor)
-                    if q is not None:
-                        known[key] = q
+                q = _judge(parts, cand, best_q, floor)
                 spent += 1
                 if q is None:
                     continue
@@ -297,9 +288,11 @@ def _polish(
     return best_T
 
 
-def _key(R: FloatArray) -> bytes:
-    """A rotation's identity for :func:`_polish`'s memory (rounded far below any step)."""
-    return (np.round(R, 9) + 0.0).tobytes()  # + 0.0: no -0.0
+def _key(T: FloatArray) -> bytes:
+    """An extrinsic's identity for the memory of overlaps (rounded far below any polish step:
+    the ascent's turns come back to extrinsics judged before, the undoing of the last turn
+    taken, two half steps where a whole one was tried)."""
+    return (np.round(T, 9) + 0.0).tobytes()  # + 0.0: no -0.0
 
 
 def _as_boxes(masks: list[MaskView], on: bool) -> None:
@@ -382,7 +375,7 @@ def choose(
         groups.setdefault(m.summary.frame, []).append(i)
     by_frame = [(np.array(idx, np.int64), [masks[i] for i in idx]) for idx in groups.values()]
     # each frame's overlaps under an extrinsic, computed once: the ranking, the polish's start
-    # and its end, and its turns judged again all ask for extrinsics already judged
+    # and its end, and the turns it comes back to ask for extrinsics already judged
     judged: dict[tuple[bytes, int, bool], tuple[list[list[tuple[Overlap, Candidate]]], FloatArray]]
     judged = {}
 
@@ -390,7 +383,7 @@ def choose(
         T: FloatArray, g: int
     ) -> tuple[list[list[tuple[Overlap, Candidate]]], FloatArray]:
         """Frame g's masks' overlap rows (best first) and their assigned scores under T."""
-        key = ((np.round(T, 9) + 0.0).tobytes(), g, masks[0].coarse)
+        key = (_key(T), g, masks[0].coarse)
         if key not in judged:
             views = by_frame[g][1]
             table = _table(views, candidates, camera, T, points, spacing_rad)
